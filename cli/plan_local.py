@@ -1,0 +1,12 @@
+"""``uavnav plan-local`` (declared; implemented by its issue)."""
+
+import click
+
+from .options import not_implemented
+
+
+@click.command("plan-local", context_settings={"ignore_unknown_options": True})
+@click.argument("args", nargs=-1, type=click.UNPROCESSED)
+def plan_local(args) -> None:
+    """Not implemented yet."""
+    not_implemented("plan-local")
