@@ -15,7 +15,8 @@ FRAME = LocalFrame(lon0=-122.274, lat0=37.319, h0=100.0, crs="EPSG:32610", geoid
 
 
 def test_ecef_round_trip():
-    lon, lat, h = np.array([-122.3, 0.0, 179.9]), np.array([37.3, -89.0, 45.0]), np.array([10.0, -50.0, 9000.0])
+    lon, lat = np.array([-122.3, 0.0, 179.9]), np.array([37.3, -89.0, 45.0])
+    h = np.array([10.0, -50.0, 9000.0])
     lo, la, hh = ecef_to_geodetic(geodetic_to_ecef(lon, lat, h))
     np.testing.assert_allclose([lo, la], [lon, lat], atol=1e-10)
     np.testing.assert_allclose(hh, h, atol=1e-6)

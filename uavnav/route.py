@@ -73,7 +73,9 @@ def route_to_geojson(route: Route) -> dict:
                 "type": "Feature",
                 "geometry": {
                     "type": "LineString",
-                    "coordinates": [[round(float(a), 8), round(float(b), 8)] for a, b in zip(lon, lat)],
+                    "coordinates": [
+                        [round(float(a), 8), round(float(b), 8)] for a, b in zip(lon, lat, strict=True)
+                    ],
                 },
                 "properties": {
                     "kind": "path",
@@ -96,7 +98,10 @@ def route_to_geojson(route: Route) -> dict:
         feats.append(
             {
                 "type": "Feature",
-                "geometry": {"type": "Point", "coordinates": [round(float(lon[i]), 8), round(float(lat[i]), 8)]},
+                "geometry": {
+                    "type": "Point",
+                    "coordinates": [round(float(lon[i]), 8), round(float(lat[i]), 8)],
+                },
                 "properties": props,
             }
         )
