@@ -1,12 +1,302 @@
-"""``uavnav simulate`` (declared; implemented by its issue)."""
+"""``uavnav simulate``: a synthetic world, a flight over it, its MCAP log and ground truth."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import fields
+from pathlib import Path
 
 import click
+import numpy as np
 
-from .options import not_implemented
+from uavnav.camera import PinholeCamera, base_to_camera
+from uavnav.errors import InputError
+from uavnav.flight import EnuRotations, SensorNoise, Trajectory, simulate_sensors
+from uavnav.geo import LocalFrame, crs_to_lonlat, crs_to_string, lonlat_to_crs
+from uavnav.render import Scene
+from uavnav.route import read_route
+from uavnav.simlog import LogInputs, write_protobuf_log, write_ros2_log
+from uavnav.terrain import Heightfield, read_dem, sample_heightfield, write_dem
+from uavnav.truth import Truth
+from uavnav.world import World, place_obstacles
+
+from .options import echo, handle_errors, progress
+
+# The sample world: around La Honda, California (the paper's test site), UTM 10N.
+SAMPLE_CENTER = (-122.2740, 37.3190)
+SAMPLE_START = (-122.2762, 37.3181)
+SAMPLE_GOAL = (-122.2737, 37.3192)
+SAMPLE_GEOID = -32.0
+EPOCH_S = 1_700_000_000  # log time of t = 0 (2023-11-14T22:13:20Z), fixed for reproducibility
+
+NOISE_FIELDS = [f.name for f in fields(SensorNoise)]
 
 
-@click.command("simulate", context_settings={"ignore_unknown_options": True})
-@click.argument("args", nargs=-1, type=click.UNPROCESSED)
-def simulate(args) -> None:
-    """Not implemented yet."""
-    not_implemented("simulate")
+def _lonlat(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        lon, lat = (float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter("expected LON,LAT in degrees, e.g. -122.276,37.318") from None
+    if not (-180 <= lon <= 180 and -90 <= lat <= 90):
+        raise click.BadParameter("longitude must be in [-180, 180], latitude in [-90, 90]")
+    return lon, lat
+
+
+def _noise_overrides(ctx, param, values):
+    out = {}
+    for item in values:
+        if "=" not in item:
+            raise click.BadParameter(f"{item!r}: expected NAME=VALUE")
+        k, v = item.split("=", 1)
+        if k not in NOISE_FIELDS:
+            raise click.BadParameter(f"unknown noise figure {k!r}; known: {', '.join(NOISE_FIELDS)}")
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise click.BadParameter(f"{item!r}: value must be a number") from None
+        if out[k] < 0:
+            raise click.BadParameter(f"{item!r}: noise figures must be >= 0")
+    return out
+
+
+def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
+    j0 = max(int(np.floor((xmin - hf.west) / hf.dx)), 0)
+    j1 = min(int(np.ceil((xmax - hf.west) / hf.dx)), hf.nx)
+    i0 = max(int(np.floor((hf.north - ymax) / hf.dy)), 0)
+    i1 = min(int(np.ceil((hf.north - ymin) / hf.dy)), hf.ny)
+    if j1 - j0 >= hf.nx and i1 - i0 >= hf.ny:
+        return hf
+    return Heightfield(hf.z[i0:i1, j0:j1].copy(), hf.west + j0 * hf.dx, hf.north - i0 * hf.dy, hf.dx, hf.dy,
+                       hf.crs, None if hf.valid is None else hf.valid[i0:i1, j0:j1].copy())
+
+
+@click.command("simulate", context_settings={"max_content_width": 100})
+@click.option("-o", "--outdir", type=click.Path(file_okay=False), required=True,
+              help="Output directory: dem.tif, NAME.mcap, NAME.truth.npz (each written atomically).")
+@click.option("--name", default="flight", show_default=True, help="Base name of the log and truth files.")
+@click.option("--seed", type=int, default=7, show_default=True,
+              help="Random seed: terrain, obstacles, attitude disturbance and all sensor noise. "
+                   "The same seed gives byte-identical files.")
+@click.option("--dem", "dem_path", type=click.Path(dir_okay=False), default=None,
+              help="Use this DEM (GeoTIFF, projected CRS in metres, heights m AMSL) instead of a "
+                   "procedural one; dem.tif is then not written.")
+@click.option("--route", "route_path", type=click.Path(dir_okay=False), default=None,
+              help="Fly the waypoint polyline of this route.geojson (from plan-global) at --agl above "
+                   "the terrain, smoothed; default: the straight-ish line --start -> --goal.")
+@click.option("--start", callback=_lonlat, default=f"{SAMPLE_START[0]},{SAMPLE_START[1]}",
+              show_default=True, help="Start of the default flight line, LON,LAT (WGS 84 degrees).")
+@click.option("--goal", callback=_lonlat, default=f"{SAMPLE_GOAL[0]},{SAMPLE_GOAL[1]}",
+              show_default=True, help="End of the default flight line, LON,LAT (WGS 84 degrees).")
+@click.option("--terrain-only", is_flag=True, help="Write only dem.tif (then plan a route on it and "
+              "fly it with --dem OUT/dem.tif --route route.geojson).")
+@click.option("--center", callback=_lonlat, default=f"{SAMPLE_CENTER[0]},{SAMPLE_CENTER[1]}",
+              show_default=True, help="Centre of the procedural DEM, LON,LAT (WGS 84 degrees).")
+@click.option("--size", type=click.FloatRange(200, 20000), default=2500.0, show_default=True,
+              help="Side of the square procedural DEM, metres.")
+@click.option("--cell", type=click.FloatRange(0.5, 100), default=5.0, show_default=True,
+              help="Cell size of the procedural DEM, metres.")
+@click.option("--relief", type=click.FloatRange(0, 3000), default=380.0, show_default=True,
+              help="Relief of the procedural DEM (lowest valley to highest crest), metres.")
+@click.option("--crs", default="EPSG:32610", show_default=True,
+              help="Projected CRS of the procedural DEM (UTM 10N for La Honda).")
+@click.option("--geoid-offset", type=float, default=SAMPLE_GEOID, show_default=True,
+              help="Geoid undulation N, metres (ellipsoidal height = orthometric + N); the GPS and the "
+                   "odometry origin report ellipsoidal heights.")
+@click.option("--agl", type=click.FloatRange(2, 500), default=30.0, show_default=True,
+              help="Minimum flight height above the ground along the track, metres.")
+@click.option("--speed", type=click.FloatRange(0.5, 40), default=9.0, show_default=True,
+              help="Horizontal ground speed, m/s.")
+@click.option("--turn-sigma", type=click.FloatRange(0, 500), default=25.0, show_default=True,
+              help="Smoothing length of the track (rounds corners), metres.")
+@click.option("--max-frames", type=click.IntRange(1), default=None,
+              help="Stop after this many camera frames (default: fly the whole line).")
+@click.option("--rate", type=click.FloatRange(1, 60), default=10.0, show_default=True,
+              help="Camera frame rate, Hz.")
+@click.option("--width", type=click.IntRange(16, 4096), default=320, show_default=True, help="Image width, px.")
+@click.option("--height", type=click.IntRange(16, 4096), default=240, show_default=True, help="Image height, px.")
+@click.option("--hfov", type=click.FloatRange(5, 150), default=70.0, show_default=True,
+              help="Horizontal field of view, degrees (square pixels, centred principal point).")
+@click.option("--pitch", type=click.FloatRange(-10, 90), default=25.0, show_default=True,
+              help="Camera depression below the body's forward axis, degrees (positive looks down).")
+@click.option("--buildings", type=click.IntRange(0), default=6, show_default=True, help="Number of buildings (boxes).")
+@click.option("--trees", type=click.IntRange(0), default=40, show_default=True, help="Number of trees (cylinders).")
+@click.option("--poles", type=click.IntRange(0), default=6, show_default=True,
+              help="Number of poles/towers (thin cylinders, some taller than --agl).")
+@click.option("--corridor", type=click.FloatRange(5, 1000), default=60.0, show_default=True,
+              help="Obstacles are placed within this distance of the flight line, metres.")
+@click.option("--noise", "noise_kv", multiple=True, callback=_noise_overrides, metavar="NAME=VALUE",
+              help="Override a sensor noise figure (repeatable), e.g. --noise gps_white_h=2. Names and "
+                   "units: see 'Sensor noise' below.")
+@click.option("--encoding", type=click.Choice(["ros2", "protobuf"]), default="ros2", show_default=True,
+              help="ros2: ROS 2 messages in CDR (ros2msg schemas); protobuf: Foxglove schemas.")
+@click.option("--compressed", type=click.Choice(["none", "jpeg", "png"]), default="none", show_default=True,
+              help="Log CompressedImage (jpeg/png) instead of raw mono8 images.")
+@handle_errors
+def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only, center, size, cell,
+             relief, crs, geoid_offset, agl, speed, turn_sigma, max_frames, rate, width, height, hfov,
+             pitch, buildings, trees, poles, corridor, noise_kv, encoding, compressed) -> None:
+    """Simulate a low-altitude flight over a synthetic world and write its log and truth.
+
+    \b
+    Outputs in OUTDIR:
+      dem.tif          procedural DEM (float32 m AMSL, nodata -9999, CRS --crs); not with --dem
+      NAME.mcap        flight log, ROS 2 topics (CDR, zstd chunks, summary):
+                       /camera/image_raw (Image mono8) or /camera/image_raw/compressed,
+                       /camera/camera_info, /fix (NavSatFix, 5 Hz, ellipsoidal altitude),
+                       /imu/data (Imu, 100 Hz), /odom (Odometry, 50 Hz, ENU frame 'odom',
+                       child base_link FLU), /odom/origin (GeoPointStamped), /tf_static
+                       (base_link -> camera_optical)
+      NAME.truth.npz   ground truth (uavnav.truth.Truth.load): true poses, intrinsics,
+                       terrain, obstacles, noise figures; true depth re-rendered on demand
+
+    \b
+    Frames: map = x east, y north in the CRS, z m AMSL; odom = ENU at the origin
+    (the start point on the ground); base_link FLU; camera_optical x right, y down,
+    z forward. Units: metres, seconds, radians (degrees where an option says so).
+
+    \b
+    Sensor noise (1-sigma, --noise NAME=VALUE):
+      gps_white_h/_v m, gps_markov_h/_v m, gps_tau s, gps_rate Hz; gyro_noise rad/s,
+      gyro_bias rad/s, gyro_bias_walk rad/s/sqrt(s), accel_noise/accel_bias m/s^2,
+      orient_rp/orient_yaw rad, imu_rate Hz; odom_drift_vel_h/_v m/s, odom_drift_tau s,
+      odom_yaw_drift_rate rad/s, odom_pos_white m, odom_att_white rad, odom_vel_noise
+      m/s, odom_rate Hz; image_noise DN (8-bit).
+    """
+    t_start = time.perf_counter()
+    out = Path(outdir)
+    noise = SensorNoise(**{**SensorNoise().as_dict(), **noise_kv})
+    for f in ("gps_rate", "imu_rate", "odom_rate"):
+        if getattr(noise, f) <= 0:
+            raise InputError(f"--noise {f} must be > 0")
+    rng_terrain, rng_obst, rng_att, rng_sens, rng_img = (np.random.default_rng([seed, k]) for k in range(5))
+
+    # -- terrain -------------------------------------------------------------------------
+    if dem_path:
+        hf = read_dem(dem_path)
+        dem_out = None
+    else:
+        hf = sample_heightfield(center[0], center[1], size, cell, int(rng_terrain.integers(2**31)),
+                                crs=crs, relief=relief)
+        dem_out = out / "dem.tif"
+        write_dem(dem_out, hf, tags={"UAVNAV_SEED": seed, "UAVNAV_GEOID_OFFSET_M": geoid_offset,
+                                     "UAVNAV_SOURCE": "uavnav simulate (procedural fBm + ridged noise)"})
+        echo(f"wrote {dem_out} ({hf.nx}x{hf.ny} cells of {hf.dx:g} m, {hf.z.min():.0f}-{hf.z.max():.0f} m AMSL,"
+             f" {crs_to_string(hf.crs)})")
+        if terrain_only:
+            return
+    if terrain_only:
+        raise InputError("--terrain-only writes a procedural DEM; it cannot be combined with --dem")
+
+    # -- flight line -----------------------------------------------------------------------
+    if route_path:
+        route = read_route(route_path)
+        if crs_to_string(route.crs) != crs_to_string(hf.crs):
+            lon, lat = crs_to_lonlat(route.crs, route.xy[:, 0], route.xy[:, 1])
+            x, y = lonlat_to_crs(hf.crs, lon, lat)
+            line = np.column_stack([x, y])
+        else:
+            line = route.xy.copy()
+        if route.path_xy is not None and crs_to_string(route.crs) == crs_to_string(hf.crs):
+            line = route.path_xy.copy()
+    else:
+        sx, sy = lonlat_to_crs(hf.crs, [start[0], goal[0]], [start[1], goal[1]])
+        a, b = np.array([sx[0], sy[0]]), np.array([sx[1], sy[1]])
+        d = b - a
+        nrm = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-9)
+        # A gentle dog-leg so the flight has a turn: "straight-ish".
+        line = np.array([a, a + 0.45 * d + 0.06 * np.linalg.norm(d) * nrm, b])
+    if not np.all(hf.contains(line[:, 0], line[:, 1])):
+        raise InputError("the flight line leaves the DEM; choose --start/--goal (or a route) inside it")
+
+    traj = Trajectory(hf, line, agl, speed, rng_att, turn_sigma=turn_sigma)
+    n_frames = int(np.floor(traj.duration * rate)) + 1
+    if max_frames:
+        n_frames = min(n_frames, max_frames)
+    cam_t = np.arange(n_frames) / rate
+    duration = float(cam_t[-1])
+
+    # Obstacles along the flown part of the line.
+    flown = traj.position(np.linspace(0, duration, max(int(duration * speed / 2), 2)))[:, :2]
+    obstacles = place_obstacles(hf, flown, rng_obst, n_buildings=buildings, n_trees=trees, n_poles=poles,
+                                corridor=corridor, agl=agl)
+    # Keep the terrain that can be seen (within 4 km of the flight) for the truth and the renderer.
+    m = 4000.0
+    hf_w = _crop(hf, flown[:, 0].min() - m, flown[:, 0].max() + m, flown[:, 1].min() - m, flown[:, 1].max() + m)
+    world = World(hf_w, obstacles)
+    scene = Scene(world)
+    camera = PinholeCamera.from_hfov(width, height, hfov)
+    T_base_cam = base_to_camera(pitch)
+
+    # -- odometry origin: the start point on the ground ------------------------------------
+    p0 = traj.position([0.0])[0]
+    lon0, lat0 = crs_to_lonlat(hf.crs, p0[0], p0[1])
+    ground0 = float(hf.height(p0[0], p0[1]))
+    origin = LocalFrame(float(lon0[0]), float(lat0[0]), ground0 + geoid_offset, crs_to_string(hf.crs),
+                        geoid_offset)
+    enu_rot = EnuRotations(origin, traj)
+
+    # -- render ----------------------------------------------------------------------------
+    poses = traj.pose(cam_t)
+    T_map_base = poses.matrices()
+    T_map_cam = T_map_base @ T_base_cam
+    r_enu_map = enu_rot(cam_t).as_matrix()
+    T_enu_cam = np.tile(np.eye(4), (n_frames, 1, 1))
+    T_enu_cam[:, :3, :3] = r_enu_map @ T_map_cam[:, :3, :3]
+    T_enu_cam[:, :3, 3] = origin.map_to_enu(T_map_cam[:, :3, 3])
+    images = np.empty((n_frames, height, width), np.uint8)
+    t_r = time.perf_counter()
+    with progress(range(n_frames), label="rendering") as bar:
+        for i in bar:
+            images[i] = scene.render(camera, T_map_cam[i], noise_sigma=noise.image_noise, rng=rng_img).image
+    t_render = time.perf_counter() - t_r
+
+    # -- sensors and log --------------------------------------------------------------------
+    sens = simulate_sensors(traj, origin, noise, rng_sens, enu_rot)
+    keep = lambda t: t <= duration + 1e-9  # noqa: E731
+    for pre in ("gps", "imu", "odom"):
+        sel = keep(getattr(sens, f"{pre}_t"))
+        for f in fields(sens):
+            v = getattr(sens, f.name)
+            if f.name.startswith(pre + "_") and isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(sel):
+                setattr(sens, f.name, v[sel])
+    inp = LogInputs(epoch_ns=EPOCH_S * 1_000_000_000, camera_t=cam_t, images=images, camera=camera,
+                    T_base_cam=T_base_cam, sensors=sens, origin=origin)
+    meta = {"seed": seed, "crs": crs_to_string(hf.crs), "geoid_offset_m": geoid_offset, "agl_m": agl,
+            "speed_mps": speed, "noise": json.dumps(noise.as_dict(), sort_keys=True),
+            "truth": f"{name}.truth.npz"}
+    log_path = out / f"{name}.mcap"
+    comp = None if compressed == "none" else compressed
+    if encoding == "ros2":
+        write_ros2_log(log_path, inp, compressed=comp, metadata=meta)
+    else:
+        write_protobuf_log(log_path, inp, compressed=comp, metadata=meta)
+
+    # -- truth -------------------------------------------------------------------------------
+    enu_true = lambda t: origin.map_to_enu(traj.position(t))  # noqa: E731
+    truth = Truth(stamps=EPOCH_S + cam_t, K=camera.K, width=width, height=height, T_map_cam=T_map_cam,
+                  T_map_base=T_map_base, T_base_cam=T_base_cam, crs=crs_to_string(hf.crs), origin=origin,
+                  world=world, noise={**noise.as_dict(), "geoid_offset": geoid_offset, "agl": agl,
+                                      "speed": speed, "camera_rate": rate, "pitch_deg": pitch},
+                  scene_params={"ambient": scene.ambient, "haze_range": scene.haze_range,
+                                "max_range": scene.max_range, "sun": tuple(scene.sun)},
+                  T_enu_cam=T_enu_cam,
+                  extra={"odom_t": EPOCH_S + sens.odom_t, "odom_true": enu_true(sens.odom_t),
+                         "gps_t": EPOCH_S + sens.gps_t, "gps_true": enu_true(sens.gps_t),
+                         "route_xy": line, "epoch": np.float64(EPOCH_S)})
+    truth_path = out / f"{name}.truth.npz"
+    truth.save(truth_path)
+
+    hag = traj.height_above_ground(cam_t)
+    files = [p for p in (dem_out, log_path, truth_path) if p is not None]
+    echo(f"simulated {duration:.1f} s, {traj.speed * duration:.0f} m at {speed:g} m/s, "
+         f"{hag.min():.0f}-{hag.max():.0f} m above ground; {len(obstacles)} obstacles "
+         f"({sum(o.kind == 'building' for o in obstacles)} buildings, {sum(o.kind == 'tree' for o in obstacles)} "
+         f"trees, {sum(o.kind == 'pole' for o in obstacles)} poles)")
+    echo(f"rendered {n_frames} frames {width}x{height} in {t_render:.1f} s ({n_frames / max(t_render, 1e-9):.1f} "
+         f"frames/s); {len(sens.gps_t)} fixes, {len(sens.imu_t)} IMU, {len(sens.odom_t)} odometry messages")
+    for p in files:
+        echo(f"wrote {p} ({p.stat().st_size / 1e6:.2f} MB)")
+    echo(f"total {time.perf_counter() - t_start:.1f} s")

@@ -1,0 +1,133 @@
+"""Tactical planner benchmark: value iteration vs scikit-image ``MCP_Geometric`` (issue 6).
+
+Problem (identical for both solvers): a 3D grid (nz, ny, nx) of unit cells, ~20% of them
+impassable (chosen at random), the others with a per-metre cost ``c`` uniform in [1, 2).
+The cost of a move between 26-neighbours a -> b is ``|b - a| * (c[a] + c[b]) / 2``, which is
+``MCP_Geometric``'s documented convention; ours gets the same problem from
+``CellRateObjective(costs)`` (rate = c, node = 0, +inf where impassable) with alpha = 1, no slip,
+no gain. Because the move costs are symmetric, our cost-to-go *to* the corner (0, 0, 0) equals
+MCP's cumulative cost *from* it, so the whole field is compared, not only the far corner.
+
+Measured:
+
+* optimal corner-to-corner cost and max relative difference over all reachable cells;
+* wall time of ours (``tactical.solve``; numba compiled beforehand) and of
+  ``MCP_Geometric(costs, fully_connected=True).find_costs([start], [end])`` (which stops when the
+  far corner is settled), both in this process, and the ratio ours / MCP;
+* replanning: a 3x3x3 block of obstacles dropped on the optimal path half-way; the warm-started
+  ``solve(..., warm=previous)`` against a cold solve of the changed grid (same cost to 1e-9).
+
+Run: ``.venv/bin/python benchmarks/bench_tactical.py [--sizes 64x64x16,128x128x32,256x256x48]``
+(scikit-image is a bench extra; never imported by uavnav/ or the default tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from skimage.graph import MCP_Geometric
+
+from uavnav import tactical
+
+
+def make_grid(shape, rng, frac=0.2, uniform=True):
+    costs = np.ones(shape) if uniform else rng.uniform(1.0, 2.0, size=shape)
+    costs[rng.uniform(size=shape) < frac] = np.inf
+    costs[0, 0, 0] = costs[-1, -1, -1] = 1.0
+    return costs
+
+
+def ours(costs):
+    ctx = tactical.PlanContext(risk=np.zeros(costs.shape), spec=_spec(costs.shape),
+                               ground=np.zeros(costs.shape[1:]))
+    fields = tactical.WeightedSum([(1.0, tactical.CellRateObjective(costs))]).fields(ctx)
+    t0 = time.perf_counter()
+    sol = tactical.solve(fields, 1.0, (0, 0, 0))
+    return sol, fields, time.perf_counter() - t0
+
+
+def _spec(shape):
+    from uavnav.grid import GridSpec
+    nz, ny, nx = shape
+    return GridSpec("EPSG:32610", 0.0, float(ny), 0.0, 1.0, nx, ny, nz)
+
+
+def mcp(costs):
+    t0 = time.perf_counter()
+    m = MCP_Geometric(costs, fully_connected=True)
+    cum, _ = m.find_costs([(0, 0, 0)], [tuple(n - 1 for n in costs.shape)])
+    return cum, time.perf_counter() - t0
+
+
+def bench(shape, seed, repeat):
+    rng = np.random.default_rng(seed)
+    costs = make_grid(shape, rng)
+    ncell = int(np.prod(shape))
+    t_ours, t_mcp = [], []
+    for _ in range(repeat):
+        sol, fields, t = ours(costs)
+        t_ours.append(t)
+        cum, tm = mcp(costs)
+        t_mcp.append(tm)
+    J = sol.cost_to_go()
+    end = tuple(n - 1 for n in shape)
+    both = np.isfinite(J) & np.isfinite(cum) & (cum > 0)
+    rel = float(np.max(np.abs(J[both] - cum[both]) / cum[both]))
+    rel_end = abs(J[end] - cum[end]) / cum[end]
+    to, tm = min(t_ours), min(t_mcp)
+    print(f"{shape[2]}x{shape[1]}x{shape[0]} ({ncell / 1e6:.2f} M cells, "
+          f"{np.isinf(costs).mean() * 100:.1f}% blocked): corner cost ours {J[end]:.10f} "
+          f"MCP {cum[end]:.10f} rel diff {rel_end:.2e}; field max rel diff {rel:.2e} "
+          f"over {both.sum()} cells")
+    print(f"    time ours {to:.3f} s ({sol.sweeps} sweeps, {sol.updates / ncell:.2f} updates/cell) "
+          f"MCP {tm:.3f} s  ratio ours/MCP {to / tm:.3f}   (best of {repeat})")
+
+    # replanning: an obstacle appears on the optimal path half-way from the far corner
+    path = sol.path_from(end)
+    k, i, j = path[len(path) // 2]
+    costs2 = costs.copy()
+    sl = tuple(slice(max(c - 1, 0), c + 2) for c in (k, i, j))
+    costs2[sl] = np.inf
+    ctx = tactical.PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
+    f2 = tactical.WeightedSum([(1.0, tactical.CellRateObjective(costs2))]).fields(ctx)
+    t_warm, t_cold = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        warm = tactical.solve(f2, 1.0, (0, 0, 0), warm=sol)
+        t_warm.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        cold = tactical.solve(f2, 1.0, (0, 0, 0))
+        t_cold.append(time.perf_counter() - t0)
+    Jw, Jc = warm.cost_to_go(), cold.cost_to_go()
+    fin = np.isfinite(Jc)
+    same = np.array_equal(fin, np.isfinite(Jw)) and float(np.max(np.abs(Jw[fin] - Jc[fin]) / np.maximum(Jc[fin], 1e-12)))
+    new_path = warm.path_from(end)
+    avoids = not np.any(np.isinf(costs2[tuple(new_path.T)]))
+    print(f"    replan after a 3x3x3 obstacle at {(k, i, j)} on the path: warm {min(t_warm):.4f} s "
+          f"({warm.reset_cells} cells reset, {warm.updates} updates, {warm.sweeps} sweeps) "
+          f"cold {min(t_cold):.3f} s ratio {min(t_warm) / min(t_cold):.3f}; field max rel diff "
+          f"warm vs cold {same:.1e}; cost {Jc[end]:.6f} (was {J[end]:.6f}); new path avoids it: {avoids}")
+    return to / tm, min(t_warm) / min(t_cold), rel
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="64x64x16,128x128x32,256x256x48",
+                    help="comma list of NXxNYxNZ")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    # compile the numba kernels outside the timings
+    ours(make_grid((4, 5, 6), np.random.default_rng(0)))
+    s0 = ours(make_grid((4, 5, 6), np.random.default_rng(0)))
+    s0[1].node[2, 2, 2] = np.inf
+    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=s0[0])
+    for size in args.sizes.split(","):
+        nx, ny, nz = (int(v) for v in size.lower().split("x"))
+        bench((nz, ny, nx), args.seed, args.repeat)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,138 @@
+"""Risk-map outputs: GeoTIFF round trip, the MCAP time series, the figure, the CLI options."""
+
+from __future__ import annotations
+
+import click
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+from click.testing import CliRunner
+from test_riskmap import H_TEST, K_TEST, W_TEST, look_at, render_depth
+
+from uavnav.cli.riskmap_options import RiskMapOptions, make_riskmap_sink, riskmap_options
+from uavnav.errors import InputError
+from uavnav.grid import GridSpec, read_riskmap
+from uavnav.riskmap import RiskMap
+from uavnav.riskmap_io import RiskMapSink, iter_snapshots, read_grid_metadata
+
+CRS = "EPSG:32610"
+W0, N0, Z0 = 550000.0, 4130080.0, 100.0
+
+
+def scene_spec():
+    return GridSpec(CRS, W0, N0, Z0, 2.0, 60, 40, 20)  # 120 x 80 x 40 m
+
+
+def fly(sink: RiskMapSink, n=12, boxes=(), ground_z=Z0 + 4.0, t0=50.0):
+    """A straight pass eastwards at 30 m above ground, camera pitched 20° down, 10 Hz."""
+    for f in range(n):
+        eye = np.array([W0 + 5.0 + 2.0 * f, N0 - 40.0, Z0 + 34.0])
+        T = look_at(eye, eye + [np.cos(np.radians(20)), 0, -np.sin(np.radians(20))])
+        depth = render_depth(T, boxes, ground_z=ground_z)
+        var = 0.01 + (0.01 * np.nan_to_num(depth, posinf=0)) ** 2
+        sink.update(t0 + 0.1 * f, depth, var, K_TEST, T, np.diag([0.04, 0.04, 0.09, 1e-6, 1e-6, 1e-6]))
+    return T
+
+
+def test_geotiff_round_trip_and_mcap_snapshots(tmp_path):
+    spec = scene_spec()
+    prior = np.full(spec.shape, 0.3, np.float32)
+    ground = np.full((spec.ny, spec.nx), Z0 + 4.0, np.float32)
+    box = (W0 + 70.0, N0 - 46.0, Z0 + 4.0, W0 + 76.0, N0 - 34.0, Z0 + 24.0)
+    rm = RiskMap(spec, prior, xi=2.0)
+    with RiskMapSink(rm, tmp_path, ground=ground, snapshot_every=0.35, png=tmp_path / "riskmap.png",
+                     tags={"UAVNAV_PRIOR_MODEL": "flat 0.3 (test)"}) as sink:
+        T_last = fly(sink, boxes=[box])
+    final = rm.probability()
+
+    data = read_riskmap(tmp_path / "riskmap.tif")
+    assert data.spec == spec
+    np.testing.assert_array_equal(data.risk, final)
+    np.testing.assert_array_equal(data.prior, prior)
+    np.testing.assert_array_equal(data.ground, ground)
+    assert data.tags["UAVNAV_XI"] == "2" and data.tags["UAVNAV_PRIOR_MODEL"] == "flat 0.3 (test)"
+    assert float(data.tags["UAVNAV_Z_LAYER0"]) == Z0 + 1.0 and float(data.tags["UAVNAV_CELL"]) == 2.0
+    with rasterio.open(tmp_path / "riskmap.tif") as src:
+        assert src.crs.to_epsg() == 32610 and src.count == spec.nz
+        assert src.transform == Affine(2.0, 0, W0, 0, -2.0, N0)
+        assert src.descriptions[0] == f"risk R at z={Z0 + 1.0:.2f} m AMSL"
+        assert src.descriptions[-1] == f"risk R at z={Z0 + 39.0:.2f} m AMSL"
+    assert (tmp_path / "riskmap.png").stat().st_size > 10_000
+
+    # the box front became occupied, free air in front of it is free
+    k, i, j = spec.world_to_index(np.array([W0 + 71.0, N0 - 40.0, Z0 + 15.0]))
+    assert final[k, i, j] > 0.8
+    k, i, j = spec.world_to_index(np.array([W0 + 55.0, N0 - 40.0, Z0 + 15.0]))
+    assert final[k, i, j] < 0.2
+
+    assert read_grid_metadata(tmp_path / "riskmap.mcap") == spec
+    snaps = list(iter_snapshots(tmp_path / "riskmap.mcap"))
+    assert [round(s.t, 3) for s in snaps] == [50.0, 50.4, 50.8, 51.1]  # every 0.35 s + the last frame
+    np.testing.assert_array_equal(snaps[-1].risk, final)
+    np.testing.assert_allclose(snaps[-1].position, T_last[:3, 3], atol=1e-6)
+    assert all(s.spec == spec and s.risk.dtype == np.float32 for s in snaps)
+    # the map grows: more cells leave the prior over time
+    changed = [int(np.count_nonzero(np.abs(s.risk - prior) > 0.05)) for s in snaps]
+    assert changed == sorted(changed) and changed[0] < changed[-1]
+    assert sink.summary()["frames_used"] == 12
+
+
+def test_failed_run_leaves_no_outputs(tmp_path):
+    spec = scene_spec()
+    with pytest.raises(RuntimeError), RiskMapSink(RiskMap(spec, 0.5), tmp_path) as sink:
+        fly(sink, n=2)
+        raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_iter_snapshots_rejects_other_files(tmp_path):
+    with pytest.raises(InputError):
+        list(iter_snapshots(tmp_path / "missing.mcap"))
+    (tmp_path / "x.mcap").write_bytes(b"not an mcap")
+    with pytest.raises(InputError):
+        list(iter_snapshots(tmp_path / "x.mcap"))
+
+
+def test_riskmap_options_and_sink_factory(tmp_path):
+    # a DEM: flat terrain at Z0 + 4 over the scene
+    dem = tmp_path / "dem.tif"
+    with rasterio.open(dem, "w", driver="GTiff", width=200, height=200, count=1, dtype="float32", crs=CRS,
+                       transform=Affine(1.0, 0, W0 - 40, 0, -1.0, N0 + 40)) as dst:
+        dst.write(np.full((1, 200, 200), Z0 + 4.0, np.float32))
+    got = {}
+
+    @click.command()
+    @riskmap_options
+    def cmd(riskmap_opts):
+        got["opts"] = riskmap_opts
+
+    r = CliRunner().invoke(cmd, ["--cell", "2", "--xi", "1.5", "--bounds", f"{W0},{N0 - 80},{W0 + 120},{N0}",
+                                 "--snapshot-every", "0"])
+    assert r.exit_code == 0, r.output
+    opts = got["opts"]
+    assert opts.xi == 1.5 and opts.bounds == (W0, N0 - 80, W0 + 120, N0) and opts.p_clamp == (0.02, 0.98)
+    r = CliRunner().invoke(cmd, ["--p-clamp", "0.9,0.1"])
+    assert r.exit_code != 0 and "MIN < MAX" in r.output
+    r = CliRunner().invoke(cmd, ["--bounds", "1,2,3"])
+    assert r.exit_code != 0 and "comma-separated" in r.output
+    assert "--corridor" in CliRunner().invoke(cmd, ["--help"]).output
+
+    traj = np.array([[W0 + 5, N0 - 40, Z0 + 34], [W0 + 27, N0 - 40, Z0 + 34]])
+    sink = make_riskmap_sink(opts, dem_path=dem, trajectory=traj, crs=CRS, outdir=tmp_path / "out")
+    sp = sink.spec
+    assert (sp.west, sp.north, sp.nx, sp.ny) == (W0, N0, 60, 40)
+    assert sp.z_bottom <= Z0 + 4.0 - 2.0 and sp.z_top >= Z0 + 34 + opts.z_margin
+    # DEM prior: under the terrain occupied, above it the height curve
+    k_under = int((Z0 + 1.0 - sp.z_bottom) // 2)
+    assert np.all(sink.map.prior[k_under] > 0.97) and np.all(sink.map.prior[-1] < 0.1)
+    with sink:
+        fly(sink, n=3)
+    assert (tmp_path / "out" / "riskmap.tif").exists()
+    assert len(list(iter_snapshots(tmp_path / "out" / "riskmap.mcap"))) == 1  # --snapshot-every 0: final only
+    d = read_riskmap(tmp_path / "out" / "riskmap.tif")
+    assert "exp(-h/15 m)" in d.tags["UAVNAV_PRIOR_MODEL"]
+    np.testing.assert_allclose(d.ground, Z0 + 4.0)
+    with pytest.raises(InputError):
+        make_riskmap_sink(RiskMapOptions(), crs=CRS, outdir=tmp_path)
+    assert W_TEST == 320 and H_TEST == 240

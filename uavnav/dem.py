@@ -1,0 +1,258 @@
+"""Reading digital elevation models (DEMs) for the strategic planner.
+
+A :class:`Dem` is an open raster seen in its *planning CRS*: the raster's own CRS when it
+is projected and north-up, otherwise a projected CRS chosen for it (the UTM zone of the
+raster's centre for geographic rasters, e.g. SRTM in EPSG:4326) through a GDAL
+``WarpedVRT``, so nothing is resampled into memory until a window is read.
+
+Conventions
+-----------
+* Arrays are (rows, cols), row 0 northernmost; ``float32`` heights in **metres** of the
+  DEM's vertical datum (normally orthometric, AMSL); ``NaN`` where the raster has nodata,
+  a mask, or non-finite values. Vertical units come from the band's unit metadata
+  (``m``, ``ft``, ``US survey foot``) or ``z_units``; scale/offset metadata is applied.
+* Pixel sizes ``dx`` (east) and ``dy`` (north) are metres and may differ (non-square).
+* Windows are read on demand (:meth:`Dem.read`), so large rasters are never held whole:
+  the planner reads strips for the coarse level and tiles along the corridor.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import rasterio
+from rasterio.crs import CRS
+from rasterio.enums import Resampling
+from rasterio.errors import CRSError, RasterioError
+from rasterio.vrt import WarpedVRT
+from rasterio.warp import transform as rio_transform
+from rasterio.windows import Window
+
+from .errors import InputError
+
+FOOT = 0.3048
+US_SURVEY_FOOT = 1200.0 / 3937.0
+_Z_UNITS = {
+    "m": 1.0, "metre": 1.0, "metres": 1.0, "meter": 1.0, "meters": 1.0,
+    "ft": FOOT, "foot": FOOT, "feet": FOOT, "international foot": FOOT,
+    "us-ft": US_SURVEY_FOOT, "ftus": US_SURVEY_FOOT, "us survey foot": US_SURVEY_FOOT,
+    "us_survey_foot": US_SURVEY_FOOT, "foot_us": US_SURVEY_FOOT,
+}
+
+
+def z_unit_factor(name: str) -> float:
+    """Metres per vertical unit for ``name`` (``m``, ``ft``, ``us-ft`` and spellings)."""
+    key = name.strip().lower()
+    if key not in _Z_UNITS:
+        raise InputError(f"unknown vertical unit {name!r} (use m, ft or us-ft)")
+    return _Z_UNITS[key]
+
+
+def utm_crs_for(lon: float, lat: float) -> CRS:
+    """The WGS 84 / UTM zone CRS containing (lon, lat) degrees (EPSG:326zz north, 327zz south)."""
+    zone = int(math.floor((lon + 180.0) / 6.0)) % 60 + 1
+    return CRS.from_epsg((32600 if lat >= 0 else 32700) + zone)
+
+
+def _usable_crs(crs: CRS | None) -> bool:
+    if crs is None or not crs.to_wkt():
+        return False
+    return bool(crs.is_projected or crs.is_geographic)
+
+
+@dataclass(frozen=True)
+class DemInfo:
+    """What the planner needs to know about the raster (all in the planning CRS)."""
+
+    path: str
+    band: int
+    src_crs: CRS
+    crs: CRS
+    reprojected: bool
+    height: int
+    width: int
+    transform: object  # affine.Affine, north-up
+    dx: float
+    dy: float
+    z_scale: float
+    z_units: str
+
+
+class Dem:
+    """An open DEM, read by windows in its planning CRS.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Any raster GDAL reads (GeoTIFF, SRTM ``.hgt``, USGS ``.dem``, ESRI ``.asc``...).
+    band : int
+        1-based band holding the elevations.
+    assume_crs : str, optional
+        CRS to use when the raster has none (or only a local, unusable one), e.g. ``EPSG:32610``.
+    z_units : str
+        ``auto`` (from the band metadata, metres if absent), ``m``, ``ft`` or ``us-ft``.
+    planning_crs : str, optional
+        Force the projected CRS used for planning (default: the raster's, or the UTM zone
+        of its centre for geographic / rotated rasters).
+
+    Raises
+    ------
+    InputError
+        Unreadable file, missing band, no usable CRS, unknown units.
+    """
+
+    def __init__(self, path, band: int = 1, assume_crs: str | None = None, z_units: str = "auto",
+                 planning_crs: str | None = None):
+        self.path = os.fspath(path)
+        if not os.path.exists(self.path):
+            raise InputError(f"DEM not found: {self.path}")
+        try:
+            self._src = rasterio.open(self.path)
+        except RasterioError as exc:
+            raise InputError(f"cannot read DEM {self.path}: {str(exc).splitlines()[0]}") from None
+        try:
+            self._setup(band, assume_crs, z_units, planning_crs)
+        except BaseException:
+            self._src.close()
+            raise
+
+    def _setup(self, band, assume_crs, z_units, planning_crs) -> None:
+        src = self._src
+        if not 1 <= band <= src.count:
+            raise InputError(f"{self.path} has {src.count} band(s); --band {band} does not exist")
+        self.band = band
+        src_crs = src.crs
+        if assume_crs is not None:
+            try:
+                src_crs = CRS.from_user_input(assume_crs)
+            except CRSError as exc:
+                raise InputError(f"--assume-crs {assume_crs!r} is not a CRS: {exc}") from None
+        if not _usable_crs(src_crs):
+            what = "no CRS" if src.crs is None else f"an unusable CRS ({src.crs.to_wkt()[:60]}...)"
+            raise InputError(f"{self.path} has {what}; pass --assume-crs EPSG:n if you know it")
+        if src.transform.is_identity:
+            raise InputError(f"{self.path} has no georeferencing (identity geotransform)")
+        # Vertical units.
+        if z_units == "auto":
+            unit = (src.units[band - 1] or "").strip()
+            if not unit:
+                unit = "m"
+            try:
+                scale = z_unit_factor(unit)
+            except InputError:
+                raise InputError(f"{self.path}: band unit {unit!r} is not a length; pass --z-units") from None
+        else:
+            unit = z_units
+            scale = z_unit_factor(z_units)
+        self._z_scale = scale * float(src.scales[band - 1] or 1.0)
+        self._z_offset = scale * float(src.offsets[band - 1] or 0.0)
+        t = src.transform
+        rotated = t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0
+        if planning_crs is not None:
+            crs = CRS.from_user_input(planning_crs)
+        elif src_crs.is_geographic:
+            b = src.bounds
+            lon, lat = rio_transform(src_crs, CRS.from_epsg(4326), [(b.left + b.right) / 2],
+                                     [(b.top + b.bottom) / 2])
+            crs = utm_crs_for(lon[0], lat[0])
+        else:
+            crs = src_crs
+        self.reprojected = crs != src_crs or rotated
+        if self.reprojected:
+            self._ds = WarpedVRT(src, src_crs=src_crs, crs=crs, dtype="float32", nodata=np.nan,
+                                 resampling=Resampling.bilinear)
+        else:
+            self._ds = src
+        self.src_crs = src_crs
+        self.crs = crs
+        self.z_units = unit
+        tt = self._ds.transform
+        self.transform = tt
+        self.height, self.width = self._ds.height, self._ds.width
+        self.dx, self.dy = abs(tt.a), abs(tt.e)
+        if crs.linear_units_factor[1] != 1.0:
+            # Planning CRSs in feet etc.: cell sizes must be metres for the cost.
+            f = crs.linear_units_factor[1]
+            self.dx, self.dy = self.dx * f, self.dy * f
+
+    # -- context manager -------------------------------------------------------------------
+    def __enter__(self) -> Dem:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if getattr(self, "_ds", None) is not None and self._ds is not self._src:
+            self._ds.close()
+        self._src.close()
+
+    @property
+    def info(self) -> DemInfo:
+        return DemInfo(self.path, self.band, self.src_crs, self.crs, self.reprojected, self.height,
+                       self.width, self.transform, self.dx, self.dy, self._z_scale, self.z_units)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    # -- reading ---------------------------------------------------------------------------
+    def read(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """Heights (metres, float32, NaN = no data) of rows r0:r1, cols c0:c1 (clipped)."""
+        r0, c0 = max(r0, 0), max(c0, 0)
+        r1, c1 = min(r1, self.height), min(c1, self.width)
+        if r1 <= r0 or c1 <= c0:
+            return np.empty((max(r1 - r0, 0), max(c1 - c0, 0)), np.float32)
+        win = Window(c0, r0, c1 - c0, r1 - r0)
+        a = self._ds.read(self.band, window=win, masked=True)
+        return self._to_metres(a)
+
+    def read_decimated(self, max_size: int = 1024) -> tuple[np.ndarray, float]:
+        """The whole raster averaged down so its larger side is <= ``max_size`` cells.
+
+        Returns the heights (metres, NaN = nodata) and the decimation factor (>= 1).
+        Uses GDAL's overviews when the file has them.
+        """
+        f = max(1.0, max(self.height, self.width) / max_size)
+        shape = (max(1, int(round(self.height / f))), max(1, int(round(self.width / f))))
+        a = self._ds.read(self.band, out_shape=shape, masked=True, resampling=Resampling.average)
+        return self._to_metres(a), f
+
+    def _to_metres(self, a: np.ma.MaskedArray) -> np.ndarray:
+        z = np.ma.filled(a.astype(np.float32), np.nan)
+        if self._z_scale != 1.0 or self._z_offset != 0.0:
+            z = z * np.float32(self._z_scale) + np.float32(self._z_offset)
+        z[~np.isfinite(z)] = np.nan
+        return z
+
+    # -- coordinates -----------------------------------------------------------------------
+    def xy_to_rowcol(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Planning-CRS x, y (metres) to fractional row, col (cell centres at integer+0.5)."""
+        inv = ~self.transform
+        col, row = inv * (np.asarray(x, float), np.asarray(y, float))
+        return np.asarray(row), np.asarray(col)
+
+    def rowcol_to_xy(self, row, col) -> tuple[np.ndarray, np.ndarray]:
+        """Fractional row, col to planning-CRS x, y (pass i + 0.5 for the centre of cell i)."""
+        x, y = self.transform * (np.asarray(col, float), np.asarray(row, float))
+        return np.asarray(x), np.asarray(y)
+
+    def to_planning(self, x, y, coords_crs: str = "EPSG:4326") -> tuple[np.ndarray, np.ndarray]:
+        """Points given in ``coords_crs`` (``EPSG:4326`` lon/lat, ``dem`` = the raster's own
+        CRS, or any CRS string) to planning-CRS x, y."""
+        x = np.atleast_1d(np.asarray(x, float))
+        y = np.atleast_1d(np.asarray(y, float))
+        if coords_crs.strip().lower() in ("dem", "raster", "native"):
+            src = self.src_crs
+        else:
+            try:
+                src = CRS.from_user_input(coords_crs)
+            except CRSError as exc:
+                raise InputError(f"--coords-crs {coords_crs!r} is not a CRS: {exc}") from None
+        if src == self.crs:
+            return x, y
+        xs, ys = rio_transform(src, self.crs, x.tolist(), y.tolist())
+        return np.asarray(xs), np.asarray(ys)

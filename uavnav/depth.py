@@ -1,0 +1,610 @@
+"""Per-pixel depth with an error variance from an image sequence with known camera motion.
+
+The paper's vision stage (Sinopoli et al. 2001, sec. 3): "multi-scale probabilistic
+optical flow modified to recover depth", Kalman-filtered over frames. Implemented as
+(REFERENCE.md section 2):
+
+1. **Motion field** (:func:`motion_field_matrices`): u = rho A(x) t + B(x) omega.
+2. **Direct inverse depth with known motion** (Horn & Weldon 1988): with the camera
+   motion known from odometry, brightness constancy constrains only the scalar rho per
+   pixel. :func:`direct_inverse_depth` is the differential form of REFERENCE 2
+   (rho_hat = -sum w (s.t)(E_t + v.omega) / sum w (s.t)^2). :func:`solve_level` is its
+   finite-motion form used by the estimator: the reference image is warped with the full
+   rigid motion and the current rho, and the correction is solved by windowed weighted
+   least squares on the linearised residual r + J (rho - rho_c), with
+   J = grad I . d x/d rho (which tends to (A t) . grad I for small motion).
+   Noise per pixel: Simoncelli et al. (1991) n = sigma1 |grad I|^2 + sigma2.
+3. **Coarse to fine** (:mod:`uavnav.pyramid`): Gaussian pyramid, warp by the current
+   estimate, solve for the correction at each level; the coarsest level is initialised by
+   the Kalman prediction or, where there is none, by a short plane sweep.
+4. **Kalman filter over frames** (Matthies, Kanade, Szeliski 1989) on rho per pixel:
+   predict by forward-warping the previous map with the known motion
+   (rho' = rho / (r3.x + rho T_z)), variance through d rho'/d rho, inflated; update with
+   the new measurement (:func:`kalman_update`).
+5. **Honest variance**: the image term is the weighted-least-squares sandwich variance,
+   scaled up by the window's reduced chi-square (Birge ratio) where the fit is poor,
+   plus the relative-pose noise propagated through A(x) and B(x) (:func:`pose_variance`).
+6. **Outliers**: a REMODE-style inlier model (Vogiatzis & Hernandez 2011, Pizzoli et al.
+   2014): each measurement is an inlier N(rho, p + s^2) with probability pi = a/(a+b) or
+   an outlier uniform on [0, rho_max]; measurements more likely outliers are not fused,
+   Beta counts (a, b) track the inlier ratio and a pixel is re-initialised when b > a.
+
+Frames and units: camera optical frame (x right, y down, z forward); depth Z in metres
+along the optical axis, rho = 1/Z in 1/m, variances in m^2 and 1/m^2; images in grey
+levels (0..255). ``T_world_cam`` (4, 4) maps camera points into any fixed world frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .pyramid import Level, build_pyramid, coarse_to_fine
+
+_K5 = np.array([1, 4, 6, 4, 1], np.float32) / 16.0  # Simoncelli's binomial window
+_K5SQ = _K5 * _K5
+
+
+# --------------------------------------------------------------------------- motion field
+
+
+def motion_field_matrices(x, y) -> tuple[np.ndarray, np.ndarray]:
+    """A(x) and B(x) of the motion field u = (1/Z) A t + B omega (REFERENCE 2).
+
+    Parameters
+    ----------
+    x, y : array_like, same shape S
+        Normalised image coordinates (x = X/Z, y = Y/Z, camera optical frame).
+
+    Returns
+    -------
+    A, B : (*S, 2, 3) arrays. ``A = [[-1, 0, x], [0, -1, y]]``,
+    ``B = [[xy, -(1+x^2), y], [1+y^2, -xy, -x]]``; t is the camera's linear velocity
+    (m/s) and omega its angular velocity (rad/s), both in the camera frame, so that the
+    scene moves by -t - omega x X relative to the camera.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    o, z = np.ones_like(x), np.zeros_like(x)
+    A = np.stack([np.stack([-o, z, x], -1), np.stack([z, -o, y], -1)], -2)
+    B = np.stack([np.stack([x * y, -(1 + x * x), y], -1), np.stack([1 + y * y, -x * y, -x], -1)], -2)
+    return A, B
+
+
+def motion_field(x, y, rho, t, omega) -> np.ndarray:
+    """Image velocity (normalised units per second), shape (*S, 2): rho A t + B omega."""
+    A, B = motion_field_matrices(x, y)
+    return np.asarray(rho, float)[..., None] * (A @ np.asarray(t, float)) + B @ np.asarray(omega, float)
+
+
+def simoncelli_noise(grad_sq, sigma1: float, sigma2: float):
+    """Simoncelli, Adelson & Heeger (1991) noise variance n = sigma1 |grad E|^2 + sigma2."""
+    return sigma1 * grad_sq + sigma2
+
+
+def _blur(a: np.ndarray, kernel: np.ndarray = _K5) -> np.ndarray:
+    return cv2.sepFilter2D(a, cv2.CV_32F, kernel, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
+def gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Scharr derivatives in grey levels per pixel, float32."""
+    im = np.asarray(image, np.float32)
+    gx = cv2.Scharr(im, cv2.CV_32F, 1, 0, scale=1.0 / 32.0, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Scharr(im, cv2.CV_32F, 0, 1, scale=1.0 / 32.0, borderType=cv2.BORDER_REPLICATE)
+    return gx, gy
+
+
+def direct_inverse_depth(Ex, Ey, Et, x, y, t, omega, *, sigma1: float = 0.08, sigma2: float = 1.0):
+    """Differential direct inverse depth with known motion (Horn & Weldon; REFERENCE 2).
+
+    ``E_t + v.omega + rho (s.t) = 0`` with s = A^T grad E = (-E_x, -E_y, x E_x + y E_y)
+    and v = B^T grad E, solved by weighted least squares over a 5x5 binomial window W,
+    each pixel weighted by 1/n (Simoncelli noise model). Gradients are per unit of the
+    normalised coordinates (i.e. pixel gradients times the focal length).
+
+    Parameters
+    ----------
+    Ex, Ey, Et : (H, W) image derivatives (grey levels per normalised unit, per second).
+    x, y : (H, W) normalised coordinates; t, omega : (3,) camera velocity (m/s, rad/s).
+
+    Returns
+    -------
+    rho_hat, var_rho : (H, W) float32 (1/m, 1/m^2); NaN where sum w (s.t)^2 == 0.
+    The variance is the weighted-least-squares sandwich variance.
+    """
+    Ex, Ey, Et = (np.asarray(a, np.float32) for a in (Ex, Ey, Et))
+    t = np.asarray(t, float)
+    w = np.asarray(omega, float)
+    st = -Ex * t[0] - Ey * t[1] + (x * Ex + y * Ey) * t[2]
+    vw = (x * y * Ex + (1 + y * y) * Ey) * w[0] + (-(1 + x * x) * Ex - x * y * Ey) * w[1] \
+        + (y * Ex - x * Ey) * w[2]
+    n = simoncelli_noise(Ex * Ex + Ey * Ey, sigma1, sigma2).astype(np.float32)
+    den = _blur((st * st / n).astype(np.float32))
+    num = _blur((st * (Et + vw) / n).astype(np.float32))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = -num / den
+        var = _blur((st * st / n).astype(np.float32), _K5SQ) / (den * den)
+    bad = ~(den > 1e-12 * max(float(np.max(den)), 1e-30))
+    rho[bad] = np.nan
+    var[bad] = np.nan
+    return rho, var
+
+
+def pose_variance(x, y, gx, gy, rho, sigma_t: float, sigma_r: float) -> np.ndarray:
+    """Variance of rho caused by the error of the relative camera motion.
+
+    An error dT of the translation moves the predicted image point by rho A(x) dT, an
+    error dtheta of the rotation by B(x) dtheta (normalised units). Only the component
+    along the depth-sensitive direction g = d x / d rho changes rho:
+    d rho = -g.(flow error)/|g|^2, so
+    var = (rho^2 sigma_t^2 |A^T g|^2 + sigma_r^2 |B^T g|^2) / |g|^4 (isotropic errors).
+
+    Parameters
+    ----------
+    x, y : normalised coordinates; gx, gy : components of g (normalised units per 1/m);
+    rho : inverse depth (1/m); sigma_t (m), sigma_r (rad): std of the frame-to-frame
+    translation and rotation errors.
+    """
+    g2 = gx * gx + gy * gy
+    at2 = gx * gx + gy * gy + (x * gx + y * gy) ** 2          # |A^T g|^2
+    b0 = x * y * gx + (1 + y * y) * gy
+    b1 = -(1 + x * x) * gx - x * y * gy
+    b2 = y * gx - x * gy
+    bt2 = b0 * b0 + b1 * b1 + b2 * b2                          # |B^T g|^2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (rho * rho * sigma_t**2 * at2 + sigma_r**2 * bt2) / (g2 * g2)
+
+
+# --------------------------------------------------------------------------- Kalman filter
+
+
+def kalman_update(rho_prior, p_prior, rho_meas, var_meas):
+    """Scalar Kalman update per pixel (Matthies-Kanade-Szeliski; REFERENCE 2).
+
+    K = p/(p + s^2); rho+ = rho + K (rho_m - rho); p+ = p s^2 / (p + s^2).
+    """
+    k = p_prior / (p_prior + var_meas)
+    return rho_prior + k * (rho_meas - rho_prior), p_prior * var_meas / (p_prior + var_meas)
+
+
+def predict_inverse_depth(rho, R, T, x, y):
+    """Inverse depth after the motion X' = R X + T (MKS predict), and its derivative.
+
+    Returns rho' = rho / (r3.x~ + rho T_z) and d rho'/d rho = r3.x~ / (r3.x~ + rho T_z)^2.
+    """
+    r3x = R[2, 0] * x + R[2, 1] * y + R[2, 2]
+    den = r3x + rho * T[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return rho / den, r3x / (den * den)
+
+
+def _pixel_grid(K: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    h, w = shape
+    u = np.arange(w, dtype=np.float32)
+    v = np.arange(h, dtype=np.float32)
+    x = (u - K[0, 2]) / K[0, 0]
+    y = (v - K[1, 2]) / K[1, 1]
+    return np.broadcast_to(x[None, :], shape).copy(), np.broadcast_to(y[:, None], shape).copy()
+
+
+# --------------------------------------------------------------------------- per-level solver
+
+
+@dataclass
+class LevelResult:
+    rho: np.ndarray     # (h, w) estimate
+    var: np.ndarray     # (h, w) image-term variance (Birge-scaled)
+    gx: np.ndarray      # depth-sensitive direction d x / d rho (normalised units)
+    gy: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+
+
+class DirectSolver:
+    """Per-level solver: windowed direct inverse depth with warping (finite-motion form).
+
+    Called by :func:`uavnav.pyramid.coarse_to_fine` once per level. The motion is
+    ``X1 = R X0 + T`` (reference camera 0 -> current camera 1); the estimate lives on
+    the current image's pixel grid.
+    """
+
+    def __init__(self, R, T, params: dict, grad0: list, cache: dict):
+        self.R = np.asarray(R, float)
+        self.T = np.asarray(T, float)
+        self.b = self.R.T @ self.T
+        self.p = params
+        self.grad0 = grad0
+        self.cache = cache
+        self.last: LevelResult | None = None
+
+    def _geometry(self, lev: Level):
+        key = (lev.index, lev.image1.shape)
+        if key not in self.cache:
+            self.cache[key] = _pixel_grid(lev.K, lev.image1.shape)
+        x, y = self.cache[key]
+        Rt = self.R.T
+        ax = (Rt[0, 0] * x + Rt[0, 1] * y + Rt[0, 2]).astype(np.float32)
+        ay = (Rt[1, 0] * x + Rt[1, 1] * y + Rt[1, 2]).astype(np.float32)
+        az = (Rt[2, 0] * x + Rt[2, 1] * y + Rt[2, 2]).astype(np.float32)
+        return x, y, ax, ay, az
+
+    def _warp(self, lev, geo, rho):
+        x, y, ax, ay, az = geo
+        bx, by, bz = (np.float32(v) for v in self.b)
+        K = lev.K
+        d = az - rho * bz
+        inv = 1.0 / np.where(d > 1e-6, d, np.float32(np.nan))
+        x0 = (ax - rho * bx) * inv
+        y0 = (ay - rho * by) * inv
+        u0 = (K[0, 0] * x0 + K[0, 2]).astype(np.float32)
+        v0 = (K[1, 1] * y0 + K[1, 2]).astype(np.float32)
+        # d x0 / d rho in normalised units of image 0
+        gx = (x0 * bz - bx) * inv
+        gy = (y0 * bz - by) * inv
+        return u0, v0, gx, gy
+
+    def _sweep(self, lev, geo, stack0, rho_max):
+        """Plane-sweep initialisation: per pixel, the candidate rho of least windowed SSD."""
+        n_cand = self.p["sweep_candidates"]
+        u0, v0, gx, gy = self._warp(lev, geo, np.zeros_like(geo[0]))
+        sens = np.hypot(gx * lev.K[0, 0], gy * lev.K[1, 1])
+        med = float(np.nanmedian(sens)) if np.isfinite(sens).any() else 0.0
+        hi = rho_max if med <= 0 else min(rho_max, self.p["sweep_pixels"] / med)
+        cands = np.linspace(0.0, hi, n_cand, dtype=np.float32)
+        best = np.full(geo[0].shape, np.inf, np.float32)
+        arg = np.zeros(geo[0].shape, np.float32)
+        I1 = lev.image1
+        for c in cands:
+            u0, v0, _gx, _gy = self._warp(lev, geo, np.full_like(geo[0], c))
+            w = cv2.remap(stack0[..., 0], u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                          borderValue=np.nan)
+            r = w - I1
+            cost = _blur(np.where(np.isfinite(r), r * r, np.float32(1e4)).astype(np.float32))
+            better = cost < best
+            best = np.where(better, cost, best)
+            arg = np.where(better, c, arg)
+        return arg, best
+
+    def __call__(self, lev: Level, rho: np.ndarray | None) -> np.ndarray:
+        p = self.p
+        geo = self._geometry(lev)
+        x, y = geo[0], geo[1]
+        gx0, gy0 = self.grad0[lev.index]
+        stack0 = cv2.merge([lev.image0, gx0, gy0])
+        I1 = lev.image1
+        rho_max = p["rho_max"]
+        coarsest = rho is None or lev.index == p["n_levels_used"] - 1
+        if coarsest:
+            sweep, sweep_cost = self._sweep(lev, geo, stack0, rho_max)
+            if rho is None:
+                rho = sweep
+            else:
+                # keep the prediction unless the sweep explains the images much better
+                u0, v0, _, _ = self._warp(lev, geo, np.nan_to_num(rho, nan=0.0))
+                w = cv2.remap(lev.image0, u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=np.nan)
+                r = w - I1
+                cost = _blur(np.where(np.isfinite(r), r * r, np.float32(1e4)).astype(np.float32))
+                use_sweep = ~np.isfinite(rho) | (sweep_cost < 0.5 * cost)
+                rho = np.where(use_sweep, sweep, rho).astype(np.float32)
+        rho = np.ascontiguousarray(rho, np.float32)
+        n_iter = p["iterations"][min(lev.index, len(p["iterations"]) - 1)]
+        final = lev.index == 0
+        s1, s2 = np.float32(p["sigma1"]), np.float32(p["sigma2"])
+        for it in range(n_iter):
+            u0, v0, gx, gy = self._warp(lev, geo, rho)
+            W = cv2.remap(stack0, u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                          borderValue=(np.nan, np.nan, np.nan))
+            r = W[..., 0] - I1
+            wgx, wgy = W[..., 1], W[..., 2]
+            J = wgx * (lev.K[0, 0] * gx) + wgy * (lev.K[1, 1] * gy)
+            n = simoncelli_noise(wgx * wgx + wgy * wgy, s1, s2)
+            ok = np.isfinite(r) & np.isfinite(J)
+            J = np.where(ok, J, 0).astype(np.float32)
+            r = np.where(ok, r, 0).astype(np.float32)
+            n = np.where(ok, n, 1).astype(np.float32)
+            Jn = J / n
+            jj = J * Jn
+            den = _blur(jj)
+            num = _blur(Jn * (J * rho - r))
+            last = final and it == n_iter - 1
+            lam = np.float32(0.0 if last else p["damping"])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                # damping towards the current estimate where the window has no texture
+                rho_new = (num + lam * _blur(rho) * den.mean()) / (den + lam * den.mean())
+            if not last:
+                rho_new = np.where(np.isfinite(rho_new), rho_new, rho)
+                rho = np.clip(rho_new, -0.2 * rho_max, rho_max).astype(np.float32)
+                continue
+            # final measurement at the finest level: sandwich variance and Birge ratio
+            with np.errstate(divide="ignore", invalid="ignore"):
+                var = _blur(jj, _K5SQ) / (den * den)
+                r_post = r + J * (rho_new - rho)
+                chi2 = _blur(np.where(ok, r_post * r_post / n, 0).astype(np.float32)) / \
+                    np.maximum(_blur(ok.astype(np.float32)), 1e-3)
+                chi2 /= np.float32(1.0 - float(_K5SQ.sum()) ** 2)
+            var = var * np.maximum(chi2, 1.0) * np.float32(p["var_scale"])
+            good = (den > p["min_information"]) & np.isfinite(rho_new) & np.isfinite(var)
+            good &= (rho_new > -0.2 * rho_max) & (rho_new < rho_max)
+            rho_new = np.where(good, rho_new, np.nan).astype(np.float32)
+            var = np.where(good, var, np.nan).astype(np.float32)
+            self.last = LevelResult(rho_new, var, gx, gy, x, y)
+            return rho_new
+        if lev.index > 0 and p["smooth_coarse"]:
+            # precision-weighted smoothing spreads estimates into weak-texture areas
+            w = den + np.float32(1e-6)
+            rho = (_blur(_blur(rho * w)) / _blur(_blur(w))).astype(np.float32)
+        return rho
+
+
+# --------------------------------------------------------------------------- the estimator
+
+
+@dataclass
+class DepthResult:
+    """Depth map of one frame, on the image's pixel grid.
+
+    depth (H, W) m along the optical axis, var (H, W) m^2 (first order
+    var_Z = var_rho / rho^4), rho (H, W) 1/m, var_rho (H, W) 1/m^2; NaN where there is
+    no information (no measurement yet, rejected as outlier, or sigma_rho >= rho).
+    ``measured`` counts the pixels of this frame's measurement (before fusion).
+    """
+
+    depth: np.ndarray
+    var: np.ndarray
+    rho: np.ndarray
+    var_rho: np.ndarray
+    measured: int = 0
+    fused: int = 0
+
+
+DEFAULTS = dict(
+    n_levels=4,            # pyramid levels (finest included)
+    iterations=(2, 2, 3, 4),  # Gauss-Newton iterations per level, finest first
+    sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
+    sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
+    var_scale=2.0,         # correlation of neighbouring residuals (interpolation, blur)
+    damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
+    min_information=1e-9,  # minimum window information (1/rho^2 units)
+    depth_min=2.0,         # m; rho_max = 1/depth_min
+    sweep_candidates=16,   # plane-sweep hypotheses at the coarsest level
+    sweep_pixels=6.0,      # sweep range in coarsest-level pixels of parallax
+    smooth_coarse=True,
+    motion_sigma=(0.02, 0.0005),  # frame-to-frame relative motion error: m, rad (1 sigma)
+    process_noise=0.01,    # relative inflation of rho per frame (predict)
+    process_var=0.02,      # extra relative variance inflation per frame (fraction of p)
+    gate=0.5,              # minimum inlier posterior to fuse a measurement
+    min_inliers=2,         # measurements fused before a pixel is reported
+    max_rel_sigma=0.5,     # report only where sigma_rho / rho < this
+)
+
+
+class DepthEstimator:
+    """Depth and its variance from a monocular image sequence with known poses.
+
+    Parameters
+    ----------
+    K : (3, 3) intrinsics (pixels) of the (undistorted) images.
+    width, height : image size, pixels.
+    **params : see :data:`DEFAULTS` (noise model, pyramid, filter, gating).
+
+    Call :meth:`update` once per image, in time order. The first call only stores the
+    image (no depth: all NaN).
+    """
+
+    def __init__(self, K, width: int, height: int, **params):
+        unknown = set(params) - set(DEFAULTS)
+        if unknown:
+            raise ValueError(f"unknown DepthEstimator parameters: {sorted(unknown)}")
+        self.K = np.asarray(K, float)
+        if self.K.shape != (3, 3) or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
+            raise ValueError("K must be a (3, 3) intrinsic matrix with positive focal lengths")
+        self.width, self.height = int(width), int(height)
+        self.params = dict(DEFAULTS, **params)
+        self.params["rho_max"] = 1.0 / float(self.params["depth_min"])
+        self._prev = None          # (pyramid, gradients, T_world_cam)
+        self._state = None         # (rho, p, a, b) on the previous image's grid
+        self._cache: dict = {}
+        self.timings: dict[str, float] = {}
+        self._x, self._y = _pixel_grid(self.K, (self.height, self.width))
+
+    # ------------------------------------------------------------------ helpers
+
+    def _empty(self) -> DepthResult:
+        nan = np.full((self.height, self.width), np.nan, np.float32)
+        return DepthResult(nan, nan.copy(), nan.copy(), nan.copy())
+
+    def reset(self) -> None:
+        """Forget the filter state (e.g. after a gap in the log)."""
+        self._prev = None
+        self._state = None
+
+    def _predict(self, R, T):
+        """MKS predict: forward-warp (z-buffered splat) the previous state to this frame."""
+        rho, p, a, b = self._state
+        H, W = rho.shape
+        x, y = self._x, self._y
+        ok = np.isfinite(rho) & (rho > 0) & np.isfinite(p)
+        rho_s = np.where(ok, rho, 0).astype(np.float64)
+        Xx = R[0, 0] * x + R[0, 1] * y + R[0, 2] + rho_s * T[0]
+        Xy = R[1, 0] * x + R[1, 1] * y + R[1, 2] + rho_s * T[1]
+        Xz = R[2, 0] * x + R[2, 1] * y + R[2, 2] + rho_s * T[2]
+        rho1, jac = predict_inverse_depth(rho_s, R, T, x, y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u1 = np.rint(self.K[0, 0] * Xx / Xz + self.K[0, 2])
+            v1 = np.rint(self.K[1, 1] * Xy / Xz + self.K[1, 2])
+        ok &= (Xz > 1e-6) & (u1 >= 0) & (u1 < W) & (v1 >= 0) & (v1 < H) & (rho1 > 0)
+        src = np.flatnonzero(ok)
+        tgt = (v1.ravel()[src] * W + u1.ravel()[src]).astype(np.int64)
+        # z-buffer: the nearest surface (largest rho) wins; key packs rho and the source
+        key = np.floor(np.minimum(rho1.ravel()[src], 1e3) * 1e5) * 2.0**21 + src
+        buf = np.full(H * W, -1.0)
+        np.maximum.at(buf, tgt, key)
+        buf = buf.reshape(H, W)
+        holes = buf < 0
+        if holes.any():  # one-pixel holes from magnification: take the neighbour's value
+            dil = cv2.dilate(buf, np.ones((3, 3), np.uint8))
+            buf = np.where(holes, dil, buf)
+        have = buf >= 0
+        s = np.mod(buf[have], 2.0**21).astype(np.int64)
+        pq = self.params
+        rho_p = np.full((H, W), np.nan, np.float32)
+        p_p = np.full((H, W), np.nan, np.float32)
+        a_p = np.zeros((H, W), np.float32)
+        b_p = np.zeros((H, W), np.float32)
+        r1 = rho1.ravel()[s]
+        rho_p[have] = r1
+        p_p[have] = (jac.ravel()[s] ** 2 * p.ravel()[s] * (1.0 + pq["process_var"])
+                     + (pq["process_noise"] * r1) ** 2)
+        a_p[have] = a.ravel()[s]
+        b_p[have] = b.ravel()[s]
+        return self._refine_prediction(R, T, rho_p, p_p, a_p, b_p)
+
+    def _refine_prediction(self, R, T, rho_p, p_p, a_p, b_p):
+        """Remove the splat's rounding: resample the previous state at the exact source.
+
+        With the splatted rho' each new pixel x1 maps back to x0 = pi(R^T x1 - rho' R^T T);
+        the previous rho and p are sampled there bilinearly and pushed through the MKS
+        predict again. Where the bilinear sample mixes surfaces (it disagrees with the
+        z-buffered value by more than 5 %), the splatted value is kept.
+        """
+        rho, p, _a, _b = self._state
+        x, y = self._x, self._y
+        Rt = R.T
+        bvec = Rt @ T
+        r0 = np.nan_to_num(rho_p, nan=0.0)
+        ax = Rt[0, 0] * x + Rt[0, 1] * y + Rt[0, 2] - r0 * bvec[0]
+        ay = Rt[1, 0] * x + Rt[1, 1] * y + Rt[1, 2] - r0 * bvec[1]
+        az = Rt[2, 0] * x + Rt[2, 1] * y + Rt[2, 2] - r0 * bvec[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x0 = ax / az
+            y0 = ay / az
+        u0 = (self.K[0, 0] * x0 + self.K[0, 2]).astype(np.float32)
+        v0 = (self.K[1, 1] * y0 + self.K[1, 2]).astype(np.float32)
+        st = cv2.remap(cv2.merge([np.nan_to_num(rho, nan=0.0).astype(np.float32),
+                                  np.nan_to_num(p, nan=0.0).astype(np.float32)]),
+                       u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0))
+        rho_b, jac = predict_inverse_depth(st[..., 0].astype(np.float64), R, T, x0, y0)
+        ok = np.isfinite(rho_p) & np.isfinite(rho_b) & (np.abs(rho_b - rho_p) < 0.05 * rho_p)
+        ok &= st[..., 1] > 0
+        pq = self.params
+        rho_n = np.where(ok, rho_b, rho_p).astype(np.float32)
+        p_b = jac**2 * st[..., 1] * (1.0 + pq["process_var"]) + (pq["process_noise"] * rho_b) ** 2
+        p_n = np.where(ok, p_b, p_p).astype(np.float32)
+        return rho_n, p_n, a_p, b_p
+
+    def update(self, image, T_world_cam, pose_cov=None) -> DepthResult:
+        """Add an image with its camera pose; return this frame's depth and variance.
+
+        Parameters
+        ----------
+        image : (H, W) uint8 or float grey image (undistorted).
+        T_world_cam : (4, 4) camera optical frame -> world (any fixed metric frame).
+        pose_cov : (6, 6) absolute pose covariance, ignored by the depth stage (depth
+            depends on the frame-to-frame motion error, ``motion_sigma``); accepted so
+            the call matches the sinks' signature.
+
+        Returns
+        -------
+        DepthResult for this image.
+        """
+        import time
+
+        img = np.asarray(image)
+        if img.shape != (self.height, self.width):
+            raise ValueError(f"image shape {img.shape} != ({self.height}, {self.width})")
+        T_wc = np.asarray(T_world_cam, float)
+        if T_wc.shape != (4, 4) or not np.all(np.isfinite(T_wc)):
+            raise ValueError("T_world_cam must be a finite (4, 4) transform")
+        p = self.params
+        t0 = time.perf_counter()
+        pyr1 = build_pyramid(img.astype(np.float32), p["n_levels"])
+        grad1 = [gradients(im) for im in pyr1]
+        t1 = time.perf_counter()
+        self._add_time("pyramid", t1 - t0)
+        if self._prev is None:
+            self._prev = (pyr1, grad1, T_wc)
+            return self._empty()
+        pyr0, grad0, T_w0 = self._prev
+        T_10 = np.linalg.inv(T_wc) @ T_w0
+        R, T = T_10[:3, :3], T_10[:3, 3]
+        self._prev = (pyr1, grad1, T_wc)
+        if np.linalg.norm(T) < 1e-6:  # no baseline: no depth information, keep the state
+            if self._state is not None:
+                self._state = self._predict(R, T)
+            return self._result(0, 0)
+        prior = None
+        if self._state is not None:
+            prior = self._predict(R, T)
+        t2 = time.perf_counter()
+        self._add_time("predict", t2 - t1)
+        p["n_levels_used"] = len(pyr1)
+        solver = DirectSolver(R, T, p, grad0, self._cache)
+        init = None
+        if prior is not None:
+            init = np.where(prior[2] >= 1, prior[0], np.nan).astype(np.float32)
+        coarse_to_fine(pyr0, pyr1, self.K, solver, init)
+        t3 = time.perf_counter()
+        self._add_time("measure", t3 - t2)
+        m = solver.last
+        var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho), *p["motion_sigma"])
+        var_m = var_m.astype(np.float32)
+        meas_ok = np.isfinite(m.rho) & np.isfinite(var_m) & (var_m > 0)
+        fused = self._fuse(prior, m.rho, var_m, meas_ok)
+        self._add_time("update", time.perf_counter() - t3)
+        return self._result(int(meas_ok.sum()), fused)
+
+    def _fuse(self, prior, rho_m, var_m, meas_ok) -> int:
+        """Kalman update with the REMODE-style inlier gate; returns pixels fused."""
+        p = self.params
+        shape = rho_m.shape
+        if prior is None:
+            rho_p = np.full(shape, np.nan, np.float32)
+            p_p = np.full(shape, np.nan, np.float32)
+            a_p = np.zeros(shape, np.float32)
+            b_p = np.zeros(shape, np.float32)
+        else:
+            rho_p, p_p, a_p, b_p = prior
+        have = np.isfinite(rho_p) & np.isfinite(p_p)
+        both = have & meas_ok
+        S = np.where(both, p_p + var_m, 1.0)
+        nu = np.where(both, rho_m - rho_p, 0.0)
+        lik_in = np.exp(-0.5 * nu * nu / S) / np.sqrt(2 * np.pi * S)
+        lik_out = 1.0 / p["rho_max"]
+        pi = (a_p + 1.0) / (a_p + b_p + 2.0)
+        post = pi * lik_in / (pi * lik_in + (1 - pi) * lik_out)
+        inlier = both & (post >= p["gate"])
+        outlier = both & ~inlier
+        rho_u, p_u = kalman_update(rho_p, p_p, rho_m, var_m)
+        rho_n = np.where(inlier, rho_u, rho_p)
+        p_n = np.where(inlier, p_u, p_p)
+        a_n = a_p + inlier
+        b_n = b_p + outlier
+        # new pixels and pixels that keep contradicting their state start afresh
+        fresh = meas_ok & (~have | (b_n > a_n + 1))
+        rho_n = np.where(fresh, rho_m, rho_n)
+        p_n = np.where(fresh, var_m, p_n)
+        a_n = np.where(fresh, 1.0, a_n)
+        b_n = np.where(fresh, 0.0, b_n)
+        self._state = (rho_n.astype(np.float32), p_n.astype(np.float32), a_n.astype(np.float32),
+                       b_n.astype(np.float32))
+        return int(inlier.sum())
+
+    def _result(self, measured: int, fused: int) -> DepthResult:
+        if self._state is None:
+            return self._empty()
+        p = self.params
+        rho, var, a, b = self._state
+        sig = np.sqrt(var)
+        ok = np.isfinite(rho) & (a >= p["min_inliers"]) & (rho > 0) & (sig < p["max_rel_sigma"] * rho)
+        rho_o = np.where(ok, rho, np.nan).astype(np.float32)
+        var_o = np.where(ok, var, np.nan).astype(np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = (1.0 / rho_o).astype(np.float32)
+            var_z = (var_o / rho_o**4).astype(np.float32)
+        return DepthResult(depth, var_z, rho_o, var_o, measured, fused)
+
+    def _add_time(self, stage: str, dt: float) -> None:
+        self.timings[stage] = self.timings.get(stage, 0.0) + dt

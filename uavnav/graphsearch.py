@@ -1,0 +1,195 @@
+"""Exact shortest paths on 8-connected grids: Dijkstra and A* in numba.
+
+A grid graph is a set of cells (row, col) of one level (any subset: a whole masked
+grid or a corridor); every cell is linked to the cells of the set among its 8
+neighbours. The search only sees non-negative edge weights ``w`` (K, 8) and, for A*,
+a lower bound ``rate`` on the cost per metre of planar travel, so the heuristic
+``rate * straight-line distance`` is admissible and consistent and A* stays exact.
+It knows nothing of the cost terms (see :mod:`uavnav.costs`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from .errors import NoPathError
+
+#: Neighbour order used by every (K, 8) table: (drow, dcol).
+OFFSETS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int64)
+
+
+@dataclass
+class GridGraph:
+    """Cells of one level and their 8-neighbourhood.
+
+    Attributes
+    ----------
+    rows, cols : ndarray (K,) int64
+        Cell indices at the level, sorted row-major.
+    nbr : ndarray (K, 8) int32
+        Index of the neighbour at ``OFFSETS[k]``, or -1 if it is not in the set.
+    """
+
+    rows: np.ndarray
+    cols: np.ndarray
+    nbr: np.ndarray
+    _keys: np.ndarray
+    _stride: int
+
+    @property
+    def size(self) -> int:
+        return len(self.rows)
+
+    def index(self, rows, cols) -> np.ndarray:
+        """Node indices of cells (rows, cols); -1 for cells not in the graph."""
+        rows = np.asarray(rows, np.int64)
+        cols = np.asarray(cols, np.int64)
+        ok = (cols >= -1) & (cols < self._stride - 1) & (rows >= -1)
+        k = (rows + 1) * self._stride + (cols + 1)
+        i = np.searchsorted(self._keys, k)
+        i = np.minimum(i, len(self._keys) - 1)
+        hit = ok & (self._keys[i] == k)
+        return np.where(hit, i, -1)
+
+
+def grid_graph(rows, cols) -> GridGraph:
+    """Build the 8-connected graph of a set of cells (duplicates removed)."""
+    rows = np.asarray(rows, np.int64).ravel()
+    cols = np.asarray(cols, np.int64).ravel()
+    if rows.size == 0:
+        raise NoPathError("empty search region")
+    stride = int(cols.max()) + 3
+    keys = np.unique((rows + 1) * stride + (cols + 1))
+    r = keys // stride - 1
+    c = keys % stride - 1
+    g = GridGraph(r, c, np.empty((len(keys), 8), np.int32), keys, stride)
+    for k, (dr, dc) in enumerate(OFFSETS):
+        g.nbr[:, k] = g.index(r + dr, c + dc)
+    return g
+
+
+def dense_graph(valid: np.ndarray) -> GridGraph:
+    """Graph of the ``True`` cells of a (H, W) mask."""
+    r, c = np.nonzero(valid)
+    return grid_graph(r, c)
+
+
+@nb.njit(cache=True)
+def _heap_push(hk, hv, n, key, val):
+    if n == hk.shape[0]:
+        nk = np.empty(2 * n, np.float64)
+        nv = np.empty(2 * n, np.int32)
+        nk[:n] = hk
+        nv[:n] = hv
+        hk, hv = nk, nv
+    i = n
+    hk[i] = key
+    hv[i] = val
+    while i > 0:
+        p = (i - 1) >> 1
+        if hk[p] <= hk[i]:
+            break
+        hk[p], hk[i] = hk[i], hk[p]
+        hv[p], hv[i] = hv[i], hv[p]
+        i = p
+    return hk, hv, n + 1
+
+
+@nb.njit(cache=True)
+def _heap_pop(hk, hv, n):
+    key, val = hk[0], hv[0]
+    n -= 1
+    hk[0] = hk[n]
+    hv[0] = hv[n]
+    i = 0
+    while True:
+        a = 2 * i + 1
+        if a >= n:
+            break
+        b = a + 1
+        m = a if (b >= n or hk[a] <= hk[b]) else b
+        if hk[i] <= hk[m]:
+            break
+        hk[m], hk[i] = hk[i], hk[m]
+        hv[m], hv[i] = hv[i], hv[m]
+        i = m
+    return key, val, n
+
+
+@nb.njit(cache=True)
+def _search(nbr, w, px, py, rate, start, goal):
+    k_nodes = nbr.shape[0]
+    dist = np.full(k_nodes, np.inf)
+    pred = np.full(k_nodes, -1, np.int32)
+    closed = np.zeros(k_nodes, np.bool_)
+    hk = np.empty(1024, np.float64)
+    hv = np.empty(1024, np.int32)
+    gx, gy = px[goal], py[goal]
+    dist[start] = 0.0
+    hk, hv, n = _heap_push(hk, hv, 0, rate * np.hypot(px[start] - gx, py[start] - gy), start)
+    nexp = 0
+    while n > 0:
+        _, u, n = _heap_pop(hk, hv, n)
+        if closed[u]:
+            continue
+        closed[u] = True
+        nexp += 1
+        if u == goal:
+            break
+        du = dist[u]
+        for k in range(8):
+            v = nbr[u, k]
+            if v < 0 or closed[v]:
+                continue
+            nd = du + w[u, k]
+            if nd < dist[v]:
+                dist[v] = nd
+                pred[v] = u
+                hk, hv, n = _heap_push(hk, hv, n, nd + rate * np.hypot(px[v] - gx, py[v] - gy), v)
+    return dist[goal], pred, nexp
+
+
+@dataclass
+class SearchResult:
+    cost: float
+    nodes: np.ndarray  # (P,) node indices start..goal
+    expanded: int
+
+
+def shortest_path(graph: GridGraph, w: np.ndarray, start: int, goal: int, algorithm: str = "astar",
+                  dx: float = 1.0, dy: float = 1.0, rate: float = 0.0) -> SearchResult:
+    """Exact least-cost path from node ``start`` to node ``goal``.
+
+    Parameters
+    ----------
+    graph : GridGraph
+    w : ndarray (K, 8)
+        Non-negative edge weights (``inf`` or any value where ``nbr == -1``).
+    algorithm : ``"astar"`` or ``"dijkstra"``
+    dx, dy : float
+        Cell size (metres) east and north, for the A* heuristic.
+    rate : float
+        Lower bound of the edge cost per metre of planar length (0 -> Dijkstra).
+
+    Raises
+    ------
+    NoPathError
+        If the goal cannot be reached.
+    """
+    if algorithm not in ("astar", "dijkstra"):
+        raise ValueError(f"unknown algorithm {algorithm!r}")
+    if algorithm == "dijkstra":
+        rate = 0.0
+    px = graph.cols.astype(np.float64) * dx
+    py = graph.rows.astype(np.float64) * dy
+    cost, pred, nexp = _search(graph.nbr, np.ascontiguousarray(w, np.float64), px, py, float(rate),
+                               int(start), int(goal))
+    if not np.isfinite(cost):
+        raise NoPathError("no path between start and goal (blocked by nodata or the corridor)")
+    nodes = [goal]
+    while nodes[-1] != start:
+        nodes.append(int(pred[nodes[-1]]))
+    return SearchResult(float(cost), np.array(nodes[::-1], np.int64), int(nexp))

@@ -1,0 +1,489 @@
+"""Ray-casting renderer: image and true depth of a :class:`~uavnav.world.World`.
+
+One ray per pixel centre, cast from the camera's optical centre in the map frame
+(x, y metres in the CRS, z metres AMSL):
+
+* **terrain**: ray marching over the bilinear heightfield with a conservative step.
+  If the surface is L-Lipschitz (``|grad h| <= L``, :meth:`Heightfield.max_slope`)
+  and the ray is ``g`` metres above it, the height above ground along a unit ray
+  ``r`` cannot drop faster than ``L*|r_xy| - r_z`` per metre, so a step of
+  ``g / (L*|r_xy| - r_z)`` cannot cross the surface. The first sample found below
+  the surface is refined by bisection between it and the last one above
+  (sub-millimetre). A ray that climbs faster than ``L`` never hits.
+* **boxes** (yawed) and **vertical cylinders**: analytic slab and quadratic tests.
+
+Shading: Lambertian with a directional sun plus ambient, albedo from a world-anchored
+multi-octave value-noise texture evaluated at the 3D hit point (different per
+material; octaves finer than two pixel footprints fade to their mean, so distant
+surfaces do not alias), a little atmospheric haze, a sky gradient where nothing is hit
+(depth = inf). The camera adds Gaussian read noise and quantises to 8 bits.
+
+Depth is z along the optical axis (metres), not the range along the ray.
+
+The kernels are compiled with numba (single-threaded, cached on disk).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from .camera import PinholeCamera
+from .world import World
+
+SKY = 0
+TERRAIN = 1
+BOX = 2
+CYLINDER = 3
+
+DEFAULT_SUN = (-0.45, -0.35, 0.82)  # unit-ish vector towards the sun, map frame (from the SSW-ish, high)
+
+
+@nb.njit(cache=True, inline="always")
+def _terrain_h(z, x0, y0, dx, dy, x, y):
+    ny, nx = z.shape
+    u = (x - x0) / dx
+    v = (y0 - y) / dy
+    if u < 0.0:
+        u = 0.0
+    elif u > nx - 1.0:
+        u = nx - 1.0
+    if v < 0.0:
+        v = 0.0
+    elif v > ny - 1.0:
+        v = ny - 1.0
+    j = int(u)
+    i = int(v)
+    if j > nx - 2:
+        j = nx - 2
+    if i > ny - 2:
+        i = ny - 2
+    fu = u - j
+    fv = v - i
+    a = z[i, j] * (1.0 - fu) + z[i, j + 1] * fu
+    b = z[i + 1, j] * (1.0 - fu) + z[i + 1, j + 1] * fu
+    return a * (1.0 - fv) + b * fv
+
+
+@nb.njit(cache=True)
+def _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, ox, oy, oz, rx, ry, rz, tlimit):
+    """Range (m) to the first terrain hit along the unit ray, or inf."""
+    t0 = 0.0
+    t1 = tlimit
+    if abs(rx) < 1e-12:
+        if ox < xmin or ox > xmax:
+            return np.inf
+    else:
+        ta = (xmin - ox) / rx
+        tb = (xmax - ox) / rx
+        if ta > tb:
+            ta, tb = tb, ta
+        t0 = max(t0, ta)
+        t1 = min(t1, tb)
+    if abs(ry) < 1e-12:
+        if oy < ymin or oy > ymax:
+            return np.inf
+    else:
+        ta = (ymin - oy) / ry
+        tb = (ymax - oy) / ry
+        if ta > tb:
+            ta, tb = tb, ta
+        t0 = max(t0, ta)
+        t1 = min(t1, tb)
+    if oz > zmax:
+        if rz >= 0.0:
+            return np.inf
+        t0 = max(t0, (zmax - oz) / rz)
+    elif rz > 0.0:
+        t1 = min(t1, (zmax - oz) / rz)
+    if t0 > t1:
+        return np.inf
+    t = t0
+    g = oz + t * rz - _terrain_h(z, x0, y0, dx, dy, ox + t * rx, oy + t * ry)
+    if g <= 0.0:
+        return t
+    denom = lip * np.sqrt(rx * rx + ry * ry) - rz
+    if denom <= 0.0:
+        return np.inf
+    while True:
+        step = g / denom
+        ms = 0.01 + 5e-5 * t
+        if step < ms:
+            step = ms
+        tn = t + step
+        last = False
+        if tn >= t1:
+            tn = t1
+            last = True
+        gn = oz + tn * rz - _terrain_h(z, x0, y0, dx, dy, ox + tn * rx, oy + tn * ry)
+        if gn <= 0.0:
+            a, b, ga, gb = t, tn, g, gn
+            for _ in range(48):
+                if b - a < 2e-4:
+                    break
+                m = 0.5 * (a + b)
+                gm = oz + m * rz - _terrain_h(z, x0, y0, dx, dy, ox + m * rx, oy + m * ry)
+                if gm > 0.0:
+                    a, ga = m, gm
+                else:
+                    b, gb = m, gm
+            return a + (b - a) * ga / (ga - gb) if ga > gb else b
+        if last:
+            return np.inf
+        t = tn
+        g = gn
+
+
+@nb.njit(cache=True, inline="always")
+def _hash3(ix, iy, iz, seed):
+    h = (ix * 374761393 + iy * 668265263 + iz * 1440662683 + seed * 1274126177) & 0xFFFFFFFF
+    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
+    h = ((h ^ (h >> 16)) * 2246822519) & 0xFFFFFFFF
+    h = h ^ (h >> 13)
+    return h / 4294967296.0
+
+
+@nb.njit(cache=True)
+def _value_noise(x, y, z, seed):
+    """Trilinear value noise with smoothstep fade, values in [0, 1)."""
+    fx = np.floor(x)
+    fy = np.floor(y)
+    fz = np.floor(z)
+    ix = np.int64(fx)
+    iy = np.int64(fy)
+    iz = np.int64(fz)
+    tx = x - fx
+    ty = y - fy
+    tz = z - fz
+    tx = tx * tx * (3.0 - 2.0 * tx)
+    ty = ty * ty * (3.0 - 2.0 * ty)
+    tz = tz * tz * (3.0 - 2.0 * tz)
+    c000 = _hash3(ix, iy, iz, seed)
+    c100 = _hash3(ix + 1, iy, iz, seed)
+    c010 = _hash3(ix, iy + 1, iz, seed)
+    c110 = _hash3(ix + 1, iy + 1, iz, seed)
+    c001 = _hash3(ix, iy, iz + 1, seed)
+    c101 = _hash3(ix + 1, iy, iz + 1, seed)
+    c011 = _hash3(ix, iy + 1, iz + 1, seed)
+    c111 = _hash3(ix + 1, iy + 1, iz + 1, seed)
+    a = (c000 * (1 - tx) + c100 * tx) * (1 - ty) + (c010 * (1 - tx) + c110 * tx) * ty
+    b = (c001 * (1 - tx) + c101 * tx) * (1 - ty) + (c011 * (1 - tx) + c111 * tx) * ty
+    return a * (1 - tz) + b * tz
+
+
+@nb.njit(cache=True)
+def _fbm(x, y, z, wl0, n_oct, gain, footprint, seed):
+    """Multi-octave value noise in [0, 1]: wavelengths wl0, wl0/2, ... (metres).
+
+    Octaves with a wavelength under ~2 pixel footprints fade to their mean (0.5).
+    """
+    total = 0.0
+    wsum = 0.0
+    amp = 1.0
+    wl = wl0
+    for o in range(n_oct):
+        fade = (wl / footprint - 2.0) * 0.5
+        if fade > 1.0:
+            fade = 1.0
+        n = 0.5
+        if fade > 0.0:
+            n = fade * _value_noise(x / wl + 17.3 * o, y / wl - 9.1 * o, z / wl + 3.7 * o, seed + o) \
+                + (1.0 - fade) * 0.5
+        total += amp * n
+        wsum += amp
+        amp *= gain
+        wl *= 0.5
+    return total / wsum
+
+
+@nb.njit(cache=True, inline="always")
+def _stretch(n, gain):
+    """Contrast stretch of a [0, 1] noise value about its mean, kept in [0.1, 1.9]."""
+    v = 1.0 + gain * 2.0 * (n - 0.5)
+    if v < 0.1:
+        return 0.1
+    if v > 1.9:
+        return 1.9
+    return v
+
+
+@nb.njit(cache=True)
+def _albedo(kind, mat, obj, px, py, pz, nz, footprint):
+    """Surface reflectance in (0, 1) from the material and a world-anchored texture."""
+    # Shift coordinates so the hash sees moderate integers (UTM coordinates are ~1e6 m).
+    qx = px - 500000.0
+    qy = py - 4000000.0
+    if kind == TERRAIN:
+        patch = _fbm(qx, qy, pz, 120.0, 3, 0.5, footprint, 11)  # fields vs scrub, tens of metres
+        fine = _fbm(qx, qy, pz, 16.0, 9, 0.72, footprint, 23)   # 16 m down to 6 cm
+        base = 0.18 + 0.42 * patch
+        if nz < 0.8:  # steep slopes: bare, lighter soil and rock
+            base += 0.25 * (0.8 - nz)
+        return base * _stretch(fine, 2.8)
+    seed = 101 + 7 * obj
+    if mat == 0:  # building: walls lighter, roof darker, panel texture
+        fine = _fbm(qx, qy, pz, 4.0, 7, 0.7, footprint, seed)
+        base = 0.55 if nz < 0.5 else 0.3
+        return base * _stretch(fine, 2.5)
+    if mat == 1:  # tree: dark foliage, strong fine texture
+        fine = _fbm(qx, qy, pz, 3.0, 7, 0.8, footprint, seed)
+        return 0.25 * _stretch(fine, 3.0)
+    fine = _fbm(qx, qy, pz, 2.0, 6, 0.7, footprint, seed)  # pole / tower: grey metal
+    return 0.45 * _stretch(fine, 2.0)
+
+
+@nb.njit(cache=True)
+def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
+    """Nearest obstacle hit: (t, kind, index, material, nx, ny, nz)."""
+    kind = SKY
+    idx = -1
+    mat = -1
+    nxo = 0.0
+    nyo = 0.0
+    nzo = 0.0
+    for b in range(boxes.shape[0]):
+        cx, cy, hx, hy, c, s, zb, zt = (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3],
+                                        boxes[b, 4], boxes[b, 5], boxes[b, 6], boxes[b, 7])
+        px = ox - cx
+        py = oy - cy
+        lx = c * px + s * py
+        ly = -s * px + c * py
+        dxl = c * rx + s * ry
+        dyl = -s * rx + c * ry
+        tn = -np.inf
+        tf = np.inf
+        axis = -1
+        ok = True
+        for a in range(3):
+            if a == 0:
+                o_, d_, lo, hi = lx, dxl, -hx, hx
+            elif a == 1:
+                o_, d_, lo, hi = ly, dyl, -hy, hy
+            else:
+                o_, d_, lo, hi = oz, rz, zb, zt
+            if abs(d_) < 1e-12:
+                if o_ < lo or o_ > hi:
+                    ok = False
+                    break
+            else:
+                ta = (lo - o_) / d_
+                tb = (hi - o_) / d_
+                if ta > tb:
+                    ta, tb = tb, ta
+                if ta > tn:
+                    tn = ta
+                    axis = a
+                if tb < tf:
+                    tf = tb
+        if not ok or tn > tf or tn <= 0.0 or tn >= tbest:
+            continue
+        tbest = tn
+        kind = BOX
+        idx = b
+        mat = int(boxes[b, 8])
+        if axis == 2:
+            nxo, nyo, nzo = 0.0, 0.0, (1.0 if rz < 0 else -1.0)
+        else:
+            lnx = (-1.0 if dxl > 0 else 1.0) if axis == 0 else 0.0
+            lny = (-1.0 if dyl > 0 else 1.0) if axis == 1 else 0.0
+            nxo, nyo, nzo = c * lnx - s * lny, s * lnx + c * lny, 0.0
+    for k in range(cyls.shape[0]):
+        cx, cy, r, zb, zt = cyls[k, 0], cyls[k, 1], cyls[k, 2], cyls[k, 3], cyls[k, 4]
+        px = ox - cx
+        py = oy - cy
+        cc = px * px + py * py - r * r
+        if cc < 0.0:
+            continue  # optical centre inside the cylinder's footprint column
+        a = rx * rx + ry * ry
+        if a > 1e-14:
+            bq = 2.0 * (px * rx + py * ry)
+            disc = bq * bq - 4.0 * a * cc
+            if disc >= 0.0:
+                tt = (-bq - np.sqrt(disc)) / (2.0 * a)
+                if 0.0 < tt < tbest:
+                    zz = oz + tt * rz
+                    if zb <= zz <= zt:
+                        tbest = tt
+                        kind = CYLINDER
+                        idx = k
+                        mat = int(cyls[k, 5])
+                        nxo, nyo, nzo = (px + tt * rx) / r, (py + tt * ry) / r, 0.0
+        if rz < 0.0 and oz > zt:
+            tt = (zt - oz) / rz
+            if 0.0 < tt < tbest:
+                qx = px + tt * rx
+                qy = py + tt * ry
+                if qx * qx + qy * qy <= r * r:
+                    tbest = tt
+                    kind = CYLINDER
+                    idx = k
+                    mat = int(cyls[k, 5])
+                    nxo, nyo, nzo = 0.0, 0.0, 1.0
+    return tbest, kind, idx, mat, nxo, nyo, nzo
+
+
+@nb.njit(cache=True)
+def _render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, zmax,
+                   xmin, xmax, ymin, ymax, boxes, cyls, sun, ambient, haze_range, max_range,
+                   shade, out_img, out_depth, out_kind):
+    ox, oy, oz = o[0], o[1], o[2]
+    pix = 1.0 / fx  # pixel angle at the centre, radians
+    for v in range(height):
+        for u in range(width):
+            a0 = (u - cx) / fx
+            a1 = (v - cy) / fy
+            nrm = np.sqrt(a0 * a0 + a1 * a1 + 1.0)
+            c0 = a0 / nrm
+            c1 = a1 / nrm
+            c2 = 1.0 / nrm
+            rx = R[0, 0] * c0 + R[0, 1] * c1 + R[0, 2] * c2
+            ry = R[1, 0] * c0 + R[1, 1] * c1 + R[1, 2] * c2
+            rz = R[2, 0] * c0 + R[2, 1] * c1 + R[2, 2] * c2
+            tob, kind, idx, mat, nxo, nyo, nzo = _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, max_range)
+            tter = _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, ox, oy, oz, rx, ry, rz, tob)
+            if tter < tob:
+                t = tter
+                kind = TERRAIN
+                px = ox + t * rx
+                py = oy + t * ry
+                e = 0.5 * dx
+                f = 0.5 * dy
+                gx = (_terrain_h(z, x0, y0, dx, dy, px + e, py) - _terrain_h(z, x0, y0, dx, dy, px - e, py)) / dx
+                gy = (_terrain_h(z, x0, y0, dx, dy, px, py + f) - _terrain_h(z, x0, y0, dx, dy, px, py - f)) / dy
+                nn = np.sqrt(gx * gx + gy * gy + 1.0)
+                nxo, nyo, nzo = -gx / nn, -gy / nn, 1.0 / nn
+            else:
+                t = tob
+            out_kind[v, u] = kind
+            if kind == SKY:
+                out_depth[v, u] = np.inf
+                if shade:
+                    el = rz if rz > 0.0 else 0.0
+                    out_img[v, u] = 205.0 - 70.0 * el
+                continue
+            out_depth[v, u] = t * c2
+            if shade:
+                px = ox + t * rx
+                py = oy + t * ry
+                pz = oz + t * rz
+                cosi = abs(nxo * rx + nyo * ry + nzo * rz)
+                if cosi < 0.15:
+                    cosi = 0.15
+                footprint = t * pix / cosi
+                alb = _albedo(kind, mat, idx, px, py, pz, nzo, footprint)
+                lam = nxo * sun[0] + nyo * sun[1] + nzo * sun[2]
+                if lam < 0.0:
+                    lam = 0.0
+                val = 255.0 * alb * (ambient + (1.0 - ambient) * lam)
+                hz = 1.0 - np.exp(-t / haze_range)
+                out_img[v, u] = val * (1.0 - hz) + 190.0 * hz
+
+
+@dataclass
+class RenderResult:
+    """Output of :meth:`Scene.render`.
+
+    image : (H, W) uint8 (noisy, quantised) or None; radiance : (H, W) float32 noise-free
+    intensity in DN (0-255 scale) or None; depth : (H, W) float32 metres along the optical
+    axis (inf for sky); kind : (H, W) uint8 (0 sky, 1 terrain, 2 box, 3 cylinder).
+    """
+
+    image: np.ndarray | None
+    radiance: np.ndarray | None
+    depth: np.ndarray
+    kind: np.ndarray
+
+
+class Scene:
+    """A :class:`World` packed for the ray caster.
+
+    Parameters
+    ----------
+    world : World
+        Terrain and obstacles (map frame).
+    sun : (3,) float
+        Direction towards the sun, map frame (normalised here).
+    ambient : float
+        Ambient fraction of the illumination, 0-1.
+    haze_range : float
+        e-folding distance of the atmospheric haze, metres.
+    max_range : float
+        Rays longer than this (metres) see sky.
+    """
+
+    def __init__(self, world: World, sun=DEFAULT_SUN, ambient: float = 0.35,
+                 haze_range: float = 6000.0, max_range: float = 8000.0):
+        hf = world.terrain
+        self.world = world
+        self.z = np.ascontiguousarray(hf.z, dtype=np.float64)
+        self.x0 = hf.west + 0.5 * hf.dx
+        self.y0 = hf.north - 0.5 * hf.dy
+        self.dx, self.dy = float(hf.dx), float(hf.dy)
+        # Conservative Lipschitz bound (+1 %) for the marching step.
+        self.lip = 1.01 * hf.max_slope() + 1e-6
+        self.zmax = float(self.z.max()) + 0.01
+        self.bounds = (hf.west, hf.east, hf.south, hf.north)
+        self.boxes = np.ascontiguousarray(world.box_array())
+        self.cyls = np.ascontiguousarray(world.cylinder_array())
+        s = np.asarray(sun, float)
+        self.sun = s / np.linalg.norm(s)
+        self.ambient = float(ambient)
+        self.haze_range = float(haze_range)
+        self.max_range = float(max_range)
+
+    def _cull(self, o: np.ndarray, fwd: np.ndarray):
+        """Drop obstacles entirely behind the camera (cheap per-frame culling)."""
+        b, c = self.boxes, self.cyls
+        if len(b):
+            rad = np.hypot(b[:, 2], b[:, 3]) + (b[:, 7] - b[:, 6])
+            d = (b[:, 0] - o[0]) * fwd[0] + (b[:, 1] - o[1]) * fwd[1] + (0.5 * (b[:, 6] + b[:, 7]) - o[2]) * fwd[2]
+            b = b[d > -rad]
+        if len(c):
+            rad = c[:, 2] + (c[:, 4] - c[:, 3])
+            d = (c[:, 0] - o[0]) * fwd[0] + (c[:, 1] - o[1]) * fwd[1] + (0.5 * (c[:, 3] + c[:, 4]) - o[2]) * fwd[2]
+            c = c[d > -rad]
+        return np.ascontiguousarray(b), np.ascontiguousarray(c)
+
+    def render(self, camera: PinholeCamera, T_map_cam: np.ndarray, noise_sigma: float = 2.0,
+               rng: np.random.Generator | None = None, shade: bool = True) -> RenderResult:
+        """Ray-cast one frame.
+
+        Parameters
+        ----------
+        camera : PinholeCamera
+            Intrinsics.
+        T_map_cam : (4, 4)
+            Camera optical frame -> map frame.
+        noise_sigma : float
+            Standard deviation of the Gaussian read noise, DN (8-bit scale); 0 = none.
+        rng : numpy Generator
+            Noise source (required for a noisy image; ``None`` skips the noisy image).
+        shade : bool
+            False renders depth only (faster; ``image`` and ``radiance`` are None).
+        """
+        T = np.asarray(T_map_cam, dtype=np.float64)
+        R = np.ascontiguousarray(T[:3, :3])
+        o = np.ascontiguousarray(T[:3, 3])
+        h, w = camera.height, camera.width
+        img = np.zeros((h, w), np.float32)
+        depth = np.empty((h, w), np.float32)
+        kind = np.zeros((h, w), np.uint8)
+        boxes, cyls = self._cull(o, R[:, 2])
+        xmin, xmax, ymin, ymax = self.bounds
+        _render_kernel(R, o, camera.fx, camera.fy, camera.cx, camera.cy, w, h, self.z, self.x0, self.y0,
+                       self.dx, self.dy, self.lip, self.zmax, xmin, xmax, ymin, ymax, boxes, cyls,
+                       self.sun, self.ambient, self.haze_range, self.max_range, shade, img, depth, kind)
+        if not shade:
+            return RenderResult(None, None, depth, kind)
+        image = None
+        if rng is not None:
+            noisy = img + (rng.standard_normal(img.shape).astype(np.float32) * noise_sigma
+                           if noise_sigma > 0 else 0.0)
+            image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        return RenderResult(image, img, depth, kind)
+
+    def depth(self, camera: PinholeCamera, T_map_cam: np.ndarray) -> np.ndarray:
+        """True depth (H, W) float32, metres along the optical axis, inf where nothing is hit."""
+        return self.render(camera, T_map_cam, shade=False).depth

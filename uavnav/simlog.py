@@ -1,0 +1,395 @@
+"""MCAP flight-log writers: ROS 2 (CDR, ``ros2msg`` schemas) and Foxglove protobuf.
+
+ROS 2 topics (the flight-log contract; stamps = log_time = publish_time):
+
+==========================  ====================================  =======
+topic                       type                                   rate
+==========================  ====================================  =======
+/camera/image_raw           sensor_msgs/msg/Image (mono8)          camera
+/camera/image_raw/compressed sensor_msgs/msg/CompressedImage       camera (instead, if asked)
+/camera/camera_info         sensor_msgs/msg/CameraInfo             camera
+/fix                        sensor_msgs/msg/NavSatFix              GPS
+/imu/data                   sensor_msgs/msg/Imu                    IMU
+/odom                       nav_msgs/msg/Odometry                  odometry
+/odom/origin                geographic_msgs/msg/GeoPointStamped    once
+/tf_static                  tf2_msgs/msg/TFMessage                 once
+==========================  ====================================  =======
+
+The message definitions below are the ROS 2 (Humble/Jazzy) ones with their
+dependencies, concatenated in the ``ros2msg`` format rosbag2 writes (sections
+separated by a line of ``=`` and headed ``MSG: pkg/Name``), so Foxglove and
+``mcap_ros2.decoder`` decode them. Chunks are zstd-compressed, with a summary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from mcap.writer import CompressionType
+from scipy.spatial.transform import Rotation
+
+from .camera import PinholeCamera
+from .errors import InputError
+from .fileio import atomic_path
+from .flight import SensorData
+from .geo import LocalFrame
+
+SEP = "=" * 80
+
+_TIME = "int32 sec\nuint32 nanosec\n"
+_HEADER = "builtin_interfaces/Time stamp\nstring frame_id\n"
+_POINT = "float64 x\nfloat64 y\nfloat64 z\n"
+_VECTOR3 = "float64 x\nfloat64 y\nfloat64 z\n"
+_QUAT = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"
+_POSE = "Point position\nQuaternion orientation\n"
+_TWIST = "Vector3  linear\nVector3  angular\n"
+_POSE_COV = "Pose pose\nfloat64[36] covariance\n"
+_TWIST_COV = "Twist twist\nfloat64[36] covariance\n"
+_TRANSFORM = "Vector3 translation\nQuaternion rotation\n"
+_TRANSFORM_STAMPED = "std_msgs/Header header\nstring child_frame_id\nTransform transform\n"
+_ROI = "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n"
+_NAVSAT_STATUS = (
+    "int8 STATUS_UNKNOWN = -2\nint8 STATUS_NO_FIX =  -1\nint8 STATUS_FIX =      0\n"
+    "int8 STATUS_SBAS_FIX = 1\nint8 STATUS_GBAS_FIX = 2\nint8 status -2\n"
+    "uint16 SERVICE_UNKNOWN = 0\nuint16 SERVICE_GPS =     1\nuint16 SERVICE_GLONASS = 2\n"
+    "uint16 SERVICE_COMPASS = 4\nuint16 SERVICE_GALILEO = 8\nuint16 service\n"
+)
+_GEOPOINT = "float64 latitude\nfloat64 longitude\nfloat64 altitude\n"
+
+_DEPS = {
+    "builtin_interfaces/Time": _TIME,
+    "std_msgs/Header": _HEADER,
+    "geometry_msgs/Point": _POINT,
+    "geometry_msgs/Vector3": _VECTOR3,
+    "geometry_msgs/Quaternion": _QUAT,
+    "geometry_msgs/Pose": _POSE,
+    "geometry_msgs/Twist": _TWIST,
+    "geometry_msgs/PoseWithCovariance": _POSE_COV,
+    "geometry_msgs/TwistWithCovariance": _TWIST_COV,
+    "geometry_msgs/Transform": _TRANSFORM,
+    "geometry_msgs/TransformStamped": _TRANSFORM_STAMPED,
+    "sensor_msgs/RegionOfInterest": _ROI,
+    "sensor_msgs/NavSatStatus": _NAVSAT_STATUS,
+    "geographic_msgs/GeoPoint": _GEOPOINT,
+}
+
+ROS2_TYPES = {
+    "sensor_msgs/msg/Image": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
+        "uint8 is_bigendian\nuint32 step\nuint8[] data\n",
+        ["std_msgs/Header", "builtin_interfaces/Time"],
+    ),
+    "sensor_msgs/msg/CompressedImage": (
+        "std_msgs/Header header\nstring format\nuint8[] data\n",
+        ["std_msgs/Header", "builtin_interfaces/Time"],
+    ),
+    "sensor_msgs/msg/CameraInfo": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\n"
+        "float64[] d\nfloat64[9]  k\nfloat64[9]  r\nfloat64[12] p\nuint32 binning_x\n"
+        "uint32 binning_y\nRegionOfInterest roi\n",
+        ["std_msgs/Header", "builtin_interfaces/Time", "sensor_msgs/RegionOfInterest"],
+    ),
+    "sensor_msgs/msg/NavSatFix": (
+        "uint8 COVARIANCE_TYPE_UNKNOWN = 0\nuint8 COVARIANCE_TYPE_APPROXIMATED = 1\n"
+        "uint8 COVARIANCE_TYPE_DIAGONAL_KNOWN = 2\nuint8 COVARIANCE_TYPE_KNOWN = 3\n"
+        "std_msgs/Header header\nNavSatStatus status\nfloat64 latitude\nfloat64 longitude\n"
+        "float64 altitude\nfloat64[9] position_covariance\nuint8 position_covariance_type\n",
+        ["std_msgs/Header", "builtin_interfaces/Time", "sensor_msgs/NavSatStatus"],
+    ),
+    "sensor_msgs/msg/Imu": (
+        "std_msgs/Header header\ngeometry_msgs/Quaternion orientation\n"
+        "float64[9] orientation_covariance\ngeometry_msgs/Vector3 angular_velocity\n"
+        "float64[9] angular_velocity_covariance\ngeometry_msgs/Vector3 linear_acceleration\n"
+        "float64[9] linear_acceleration_covariance\n",
+        ["std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/Quaternion", "geometry_msgs/Vector3"],
+    ),
+    "nav_msgs/msg/Odometry": (
+        "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
+        "geometry_msgs/TwistWithCovariance twist\n",
+        ["std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/PoseWithCovariance",
+         "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion",
+         "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist", "geometry_msgs/Vector3"],
+    ),
+    "geographic_msgs/msg/GeoPointStamped": (
+        "std_msgs/Header header\ngeographic_msgs/GeoPoint position\n",
+        ["std_msgs/Header", "builtin_interfaces/Time", "geographic_msgs/GeoPoint"],
+    ),
+    "tf2_msgs/msg/TFMessage": (
+        "geometry_msgs/TransformStamped[] transforms\n",
+        ["geometry_msgs/TransformStamped", "std_msgs/Header", "builtin_interfaces/Time",
+         "geometry_msgs/Transform", "geometry_msgs/Vector3", "geometry_msgs/Quaternion"],
+    ),
+}
+
+
+def ros2_msgdef(datatype: str) -> str:
+    """Concatenated ``ros2msg`` definition of ``datatype`` with its dependencies."""
+    main, deps = ROS2_TYPES[datatype]
+    parts = [main.rstrip("\n")]
+    for d in deps:
+        parts.append(f"{SEP}\nMSG: {d}\n{_DEPS[d].rstrip(chr(10))}")
+    return "\n".join(parts) + "\n"
+
+
+TOPIC_IMAGE = "/camera/image_raw"
+TOPIC_IMAGE_COMPRESSED = "/camera/image_raw/compressed"
+TOPIC_INFO = "/camera/camera_info"
+TOPIC_FIX = "/fix"
+TOPIC_IMU = "/imu/data"
+TOPIC_ODOM = "/odom"
+TOPIC_ORIGIN = "/odom/origin"
+TOPIC_TF_STATIC = "/tf_static"
+
+FRAME_CAMERA = "camera_optical"
+FRAME_BASE = "base_link"
+FRAME_ODOM = "odom"
+
+
+@dataclass
+class LogInputs:
+    """Everything one flight log holds.
+
+    epoch_ns : int  — log time of t = 0 (ns); camera_t (N,) s; images (N, H, W) uint8;
+    camera, T_base_cam (4x4, camera optical -> base_link); sensors; origin (LocalFrame).
+    """
+
+    epoch_ns: int
+    camera_t: np.ndarray
+    images: np.ndarray
+    camera: PinholeCamera
+    T_base_cam: np.ndarray
+    sensors: SensorData
+    origin: LocalFrame
+
+
+def _ns(epoch_ns: int, t: float) -> int:
+    return int(epoch_ns + int(round(t * 1e9)))
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
+
+
+def _q(q) -> dict:
+    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
+
+
+def _v(v) -> dict:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _diag9(d) -> list[float]:
+    m = np.zeros((3, 3))
+    m[np.diag_indices(3)] = d
+    return [float(x) for x in m.ravel()]
+
+
+def _diag36(d) -> list[float]:
+    m = np.zeros((6, 6))
+    m[np.diag_indices(6)] = d
+    return [float(x) for x in m.ravel()]
+
+
+def encode_image(image: np.ndarray, fmt: str) -> bytes:
+    """JPEG (quality 90) or PNG bytes of a mono8 image."""
+    if fmt == "jpeg":
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    elif fmt == "png":
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    else:
+        raise InputError(f"unknown image compression {fmt!r} (use jpeg or png)")
+    if not ok:  # pragma: no cover
+        raise InputError(f"image encoding to {fmt} failed")
+    return buf.tobytes()
+
+
+def _events(inp: LogInputs, compressed: str | None):
+    """(log_time_ns, order, topic, kind, payload) for every message, sorted by time."""
+    ev = []
+    s = inp.sensors
+    t0 = _ns(inp.epoch_ns, 0.0)
+    ev.append((t0, 0, TOPIC_TF_STATIC, "tf", None))
+    ev.append((t0, 1, TOPIC_ORIGIN, "origin", None))
+    for k, t in enumerate(inp.camera_t):
+        ns = _ns(inp.epoch_ns, t)
+        ev.append((ns, 2, TOPIC_INFO, "info", k))
+        ev.append((ns, 3, TOPIC_IMAGE_COMPRESSED if compressed else TOPIC_IMAGE, "image", k))
+    for k, t in enumerate(s.gps_t):
+        ev.append((_ns(inp.epoch_ns, t), 4, TOPIC_FIX, "fix", k))
+    for k, t in enumerate(s.imu_t):
+        ev.append((_ns(inp.epoch_ns, t), 5, TOPIC_IMU, "imu", k))
+    for k, t in enumerate(s.odom_t):
+        ev.append((_ns(inp.epoch_ns, t), 6, TOPIC_ODOM, "odom", k))
+    ev.sort(key=lambda e: (e[0], e[1]))
+    return ev
+
+
+def _ros2_message(inp: LogInputs, kind: str, k, ns: int, compressed: str | None):
+    s = inp.sensors
+    cam = inp.camera
+    if kind == "image":
+        hdr = {"stamp": _stamp(ns), "frame_id": FRAME_CAMERA}
+        img = inp.images[k]
+        if compressed:
+            return "sensor_msgs/msg/CompressedImage", {"header": hdr, "format": compressed,
+                                                       "data": encode_image(img, compressed)}
+        return "sensor_msgs/msg/Image", {"header": hdr, "height": cam.height, "width": cam.width,
+                                         "encoding": "mono8", "is_bigendian": 0, "step": cam.width,
+                                         "data": img.tobytes()}
+    if kind == "info":
+        K = cam.K
+        P = np.hstack([K, np.zeros((3, 1))])
+        return "sensor_msgs/msg/CameraInfo", {
+            "header": {"stamp": _stamp(ns), "frame_id": FRAME_CAMERA},
+            "height": cam.height, "width": cam.width, "distortion_model": "plumb_bob",
+            "d": [0.0] * 5, "k": [float(x) for x in K.ravel()],
+            "r": [float(x) for x in np.eye(3).ravel()], "p": [float(x) for x in P.ravel()],
+            "binning_x": 0, "binning_y": 0,
+            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+        }
+    if kind == "fix":
+        return "sensor_msgs/msg/NavSatFix", {
+            "header": {"stamp": _stamp(ns), "frame_id": FRAME_BASE},
+            "status": {"status": 0, "service": 1},
+            "latitude": float(s.gps_lat[k]), "longitude": float(s.gps_lon[k]),
+            "altitude": float(s.gps_alt[k]),
+            "position_covariance": _diag9(s.gps_cov), "position_covariance_type": 2,
+        }
+    if kind == "imu":
+        return "sensor_msgs/msg/Imu", {
+            "header": {"stamp": _stamp(ns), "frame_id": FRAME_BASE},
+            "orientation": _q(s.imu_quat[k]), "orientation_covariance": _diag9(s.imu_orient_cov),
+            "angular_velocity": _v(s.imu_gyro[k]), "angular_velocity_covariance": _diag9(s.imu_gyro_cov),
+            "linear_acceleration": _v(s.imu_accel[k]),
+            "linear_acceleration_covariance": _diag9(s.imu_accel_cov),
+        }
+    if kind == "odom":
+        return "nav_msgs/msg/Odometry", {
+            "header": {"stamp": _stamp(ns), "frame_id": FRAME_ODOM},
+            "child_frame_id": FRAME_BASE,
+            "pose": {"pose": {"position": _v(s.odom_pos[k]), "orientation": _q(s.odom_quat[k])},
+                     "covariance": _diag36(s.odom_cov[k])},
+            "twist": {"twist": {"linear": _v(s.odom_lin[k]), "angular": _v(s.odom_ang[k])},
+                      "covariance": _diag36(s.odom_twist_cov)},
+        }
+    if kind == "origin":
+        o = inp.origin
+        return "geographic_msgs/msg/GeoPointStamped", {
+            "header": {"stamp": _stamp(ns), "frame_id": "earth"},
+            "position": {"latitude": float(o.lat0), "longitude": float(o.lon0), "altitude": float(o.h0)},
+        }
+    if kind == "tf":
+        T = inp.T_base_cam
+        q = Rotation.from_matrix(T[:3, :3]).as_quat()
+        return "tf2_msgs/msg/TFMessage", {"transforms": [{
+            "header": {"stamp": _stamp(ns), "frame_id": FRAME_BASE},
+            "child_frame_id": FRAME_CAMERA,
+            "transform": {"translation": _v(T[:3, 3]), "rotation": _q(q)},
+        }]}
+    raise ValueError(kind)  # pragma: no cover
+
+
+def write_ros2_log(path, inp: LogInputs, compressed: str | None = None, metadata: dict | None = None,
+                   chunk_size: int = 4 * 1024 * 1024) -> None:
+    """Write the flight as a ROS 2 MCAP (CDR, ros2msg schemas, zstd chunks, summary), atomically."""
+    from mcap_ros2.writer import Writer
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        schemas = {}
+        for ns, _, topic, kind, k in _events(inp, compressed):
+            dtype, msg = _ros2_message(inp, kind, k, ns, compressed)
+            if dtype not in schemas:
+                schemas[dtype] = w.register_msgdef(dtype, ros2_msgdef(dtype))
+            w.write_message(topic, schemas[dtype], msg, log_time=ns, publish_time=ns)
+        if metadata:
+            w.add_metadata("uavnav.simulate", {k: str(v) for k, v in metadata.items()})
+        w.finish()
+
+
+# --------------------------------------------------------------------------------------------
+# Foxglove protobuf variant
+TOPIC_PB_IMAGE = "/camera/image"
+TOPIC_PB_CALIB = "/camera/calibration"
+
+
+def _pb_time(ns: int):
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    return Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+
+
+def write_protobuf_log(path, inp: LogInputs, compressed: str | None = None, metadata: dict | None = None,
+                       chunk_size: int = 4 * 1024 * 1024) -> None:
+    """Write the flight with Foxglove protobuf schemas (foxglove.RawImage / CompressedImage on
+    /camera/image, CameraCalibration on /camera/calibration, PoseInFrame on /odom (frame
+    ``odom``, ENU), LocationFix on /fix and /odom/origin, FrameTransforms on /tf_static)."""
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+    from foxglove_schemas_protobuf.Pose_pb2 import Pose
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    from mcap_protobuf.writer import Writer
+
+    s = inp.sensors
+    cam = inp.camera
+
+    def q(v):
+        return Quaternion(x=float(v[0]), y=float(v[1]), z=float(v[2]), w=float(v[3]))
+
+    def v3(v):
+        return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        for ns, _, _topic, kind, k in _events(inp, compressed):
+            ts = _pb_time(ns)
+            if kind == "image":
+                img = inp.images[k]
+                if compressed:
+                    msg = CompressedImage(timestamp=ts, frame_id=FRAME_CAMERA, format=compressed,
+                                          data=encode_image(img, compressed))
+                else:
+                    msg = RawImage(timestamp=ts, frame_id=FRAME_CAMERA, width=cam.width, height=cam.height,
+                                   encoding="mono8", step=cam.width, data=img.tobytes())
+                w.write_message(TOPIC_PB_IMAGE, msg, log_time=ns, publish_time=ns)
+            elif kind == "info":
+                K = cam.K
+                P = np.hstack([K, np.zeros((3, 1))])
+                msg = CameraCalibration(timestamp=ts, frame_id=FRAME_CAMERA, width=cam.width,
+                                        height=cam.height, distortion_model="plumb_bob", D=[0.0] * 5,
+                                        K=[float(x) for x in K.ravel()], R=[float(x) for x in np.eye(3).ravel()],
+                                        P=[float(x) for x in P.ravel()])
+                w.write_message(TOPIC_PB_CALIB, msg, log_time=ns, publish_time=ns)
+            elif kind == "fix":
+                msg = LocationFix(timestamp=ts, frame_id=FRAME_BASE, latitude=float(s.gps_lat[k]),
+                                  longitude=float(s.gps_lon[k]), altitude=float(s.gps_alt[k]),
+                                  position_covariance=_diag9(s.gps_cov),
+                                  position_covariance_type=LocationFix.PositionCovarianceType.DIAGONAL_KNOWN)
+                w.write_message(TOPIC_FIX, msg, log_time=ns, publish_time=ns)
+            elif kind == "odom":
+                msg = PoseInFrame(timestamp=ts, frame_id=FRAME_ODOM,
+                                  pose=Pose(position=v3(s.odom_pos[k]), orientation=q(s.odom_quat[k])))
+                w.write_message(TOPIC_ODOM, msg, log_time=ns, publish_time=ns)
+            elif kind == "origin":
+                o = inp.origin
+                msg = LocationFix(timestamp=ts, frame_id="earth", latitude=float(o.lat0),
+                                  longitude=float(o.lon0), altitude=float(o.h0))
+                w.write_message(TOPIC_ORIGIN, msg, log_time=ns, publish_time=ns)
+            elif kind == "tf":
+                T = inp.T_base_cam
+                msg = FrameTransforms(transforms=[FrameTransform(
+                    timestamp=ts, parent_frame_id=FRAME_BASE, child_frame_id=FRAME_CAMERA,
+                    translation=v3(T[:3, 3]), rotation=q(Rotation.from_matrix(T[:3, :3]).as_quat()))])
+                w.write_message(TOPIC_TF_STATIC, msg, log_time=ns, publish_time=ns)
+            # The IMU has no Foxglove schema; the protobuf variant carries no /imu/data.
+        if metadata:
+            w._writer.add_metadata("uavnav.simulate", {k: str(v) for k, v in metadata.items()})
+        w.finish()
