@@ -24,6 +24,7 @@ Run: ``.venv/bin/python benchmarks/bench_tactical.py [--sizes 64x64x16,128x128x3
 from __future__ import annotations
 
 import argparse
+import copy
 import time
 
 import numpy as np
@@ -92,24 +93,82 @@ def bench(shape, seed, repeat):
     costs2[sl] = np.inf
     ctx = tactical.PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
     f2 = tactical.WeightedSum([(1.0, tactical.CellRateObjective(costs2))]).fields(ctx)
-    t_warm, t_cold = [], []
+    t_warm, t_copy, t_cold, t_box = [], [], [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
         warm = tactical.solve(f2, 1.0, (0, 0, 0), warm=sol)
+        t_copy.append(time.perf_counter() - t0)
+        prev = copy.deepcopy(sol)
+        t0 = time.perf_counter()
+        warm = tactical.solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True)
         t_warm.append(time.perf_counter() - t0)
+        prev = copy.deepcopy(sol)
+        t0 = time.perf_counter()
+        boxed = tactical.solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True, changed_box=sl)
+        t_box.append(time.perf_counter() - t0)
+        assert np.array_equal(boxed.J, warm.J)
         t0 = time.perf_counter()
         cold = tactical.solve(f2, 1.0, (0, 0, 0))
         t_cold.append(time.perf_counter() - t0)
     Jw, Jc = warm.cost_to_go(), cold.cost_to_go()
     fin = np.isfinite(Jc)
-    same = np.array_equal(fin, np.isfinite(Jw)) and float(np.max(np.abs(Jw[fin] - Jc[fin]) / np.maximum(Jc[fin], 1e-12)))
+    same = float(np.max(np.abs(Jw[fin] - Jc[fin]) / np.maximum(Jc[fin], 1e-12)))
+    if not np.array_equal(fin, np.isfinite(Jw)):
+        same = np.inf
     new_path = warm.path_from(end)
     avoids = not np.any(np.isinf(costs2[tuple(new_path.T)]))
-    print(f"    replan after a 3x3x3 obstacle at {(k, i, j)} on the path: warm {min(t_warm):.4f} s "
-          f"({warm.reset_cells} cells reset, {warm.updates} updates, {warm.sweeps} sweeps) "
-          f"cold {min(t_cold):.3f} s ratio {min(t_warm) / min(t_cold):.3f}; field max rel diff "
-          f"warm vs cold {same:.1e}; cost {Jc[end]:.6f} (was {J[end]:.6f}); new path avoids it: {avoids}")
+    print(f"    replan after a 3x3x3 obstacle at {(int(k), int(i), int(j))} on the path: warm (in place) "
+          f"{min(t_warm):.4f} s ({warm.reset_cells} cells reset, {warm.updates} updates, {warm.sweeps} "
+          f"sweeps), cold {min(t_cold):.3f} s, ratio warm/cold {min(t_warm) / min(t_cold):.3f} "
+          f"(warm copying the old field: {min(t_copy):.4f} s, ratio {min(t_copy) / min(t_cold):.3f}; "
+          f"in place told the changed box: {min(t_box):.4f} s, ratio {min(t_box) / min(t_cold):.3f}); "
+          f"field max rel diff warm vs cold {same:.1e}; cost {Jc[end]:.6f} (was {J[end]:.6f}); "
+          f"new path avoids it: {avoids}")
     return to / tm, min(t_warm) / min(t_cold), rel
+
+
+def bench_samples(out_dir, truth_path):
+    """Safety of ``OUT/local.geojson`` (from ``make pipeline``) against the simulator's truth."""
+    import json
+    from pathlib import Path
+
+    from scipy.ndimage import distance_transform_edt
+
+    from uavnav.grid import read_riskmap
+    from uavnav.truth import Truth
+
+    out = Path(out_dir)
+    data = read_riskmap(out / "riskmap.tif")
+    spec = data.spec
+    doc = json.loads((out / "local.geojson").read_text())
+    path = next(f for f in doc["features"] if f["properties"]["kind"] == "path")["properties"]
+    xyz = np.column_stack([path["x"], path["y"], path["alt_amsl_m"]])
+    cells = next(f for f in doc["features"] if f["properties"]["kind"] == "cells")["properties"]
+    kij_cells = np.column_stack([cells["k"], cells["i"], cells["j"]])
+    truth = Truth.load(truth_path)
+    terrain, obstacle = truth.occupancy(spec, supersample=4)
+    occupied = (terrain + obstacle) > 0.0  # any part of the cell truly occupied
+    # dense samples of the flown curve (0.25 m) so no cell it passes through is missed
+    seg = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    dense = np.concatenate([xyz[n] + np.linspace(0, 1, max(int(seg[n] / 0.25), 1), endpoint=False)[:, None]
+                            * (xyz[n + 1] - xyz[n]) for n in range(len(seg))] + [xyz[-1:]])
+    kij = spec.world_to_index(dense)
+    inside = spec.contains_index(kij)
+    hit = occupied[tuple(kij[inside].T)]
+    clear = distance_transform_edt(~occupied) * spec.cell
+    c = clear[tuple(kij[inside].T)].min() - 0.5 * spec.cell
+    # shortest safe path with full knowledge: length only, truly occupied cells forbidden
+    node = np.where(occupied, np.inf, 0.0)
+    fields = tactical.CostFields(node, np.ones(spec.shape))
+    start, goal = tuple(kij_cells[0]), tuple(kij_cells[-1])
+    sol = tactical.solve(fields, spec.cell, goal)
+    legs_len = sol.cost_to_go()[start]
+    print(f"samples ({out}): trajectory {doc['properties']['summary']['length_m']:.1f} m through "
+          f"{inside.sum()} samples inside the map; truly occupied cells crossed: {int(hit.sum())} "
+          f"samples in {len({tuple(v) for v in kij[inside][hit]})} cells; min clearance to truly occupied "
+          f"cells {c:.1f} m (planner reported {doc['properties']['summary']['min_clearance_m']} m to "
+          f"cells above its threshold); shortest safe path with the truth (start to goal cell, "
+          f"26-connected) {legs_len:.1f} m, ratio {doc['properties']['summary']['length_m'] / legs_len:.3f}")
 
 
 def main():
@@ -118,15 +177,27 @@ def main():
                     help="comma list of NXxNYxNZ")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--samples-out", default="out",
+                    help="directory of `make pipeline` outputs (riskmap.tif, local.geojson) to check "
+                         "against the simulator truth; skipped when absent")
+    ap.add_argument("--truth", default="samples/flight.truth.npz")
     args = ap.parse_args()
     # compile the numba kernels outside the timings
     ours(make_grid((4, 5, 6), np.random.default_rng(0)))
     s0 = ours(make_grid((4, 5, 6), np.random.default_rng(0)))
     s0[1].node[2, 2, 2] = np.inf
-    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=s0[0])
+    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=copy.deepcopy(s0[0]))
+    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=copy.deepcopy(s0[0]), inplace=True)
+    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=s0[0], inplace=True, changed_box=np.s_[2:3, 2:3, 2:3])
     for size in args.sizes.split(","):
         nx, ny, nz = (int(v) for v in size.lower().split("x"))
         bench((nz, ny, nx), args.seed, args.repeat)
+    from pathlib import Path
+
+    if (Path(args.samples_out) / "local.geojson").exists() and Path(args.truth).exists():
+        bench_samples(args.samples_out, args.truth)
+    else:
+        print(f"samples: skipped ({args.samples_out}/local.geojson or {args.truth} missing; run make pipeline)")
 
 
 if __name__ == "__main__":

@@ -65,33 +65,48 @@ def enu_pose_to_map(frame, T_enu_cam: np.ndarray) -> np.ndarray:
         return T_enu_cam
     p = T_enu_cam[:3, 3]
     T = np.eye(4)
-    T[:3, 3] = frame.enu_to_map(p)
+    T[:3, 3] = frame.enu_to_map(p.reshape(1, 3))[0]
     T[:3, :3] = frame.rotation_enu_to_map(p) @ T_enu_cam[:3, :3]
     return T
 
 
-def auto_motion_sigma(log, smoothing: float, image_dt: float) -> tuple[float, float]:
-    """Frame-to-frame pose error (m, rad) from the odometry's own high-frequency noise.
+def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, float], str]:
+    """Condition the odometry for depth; return the frame-to-frame motion error and a note.
 
-    The white part is estimated from the data (:meth:`FlightLog.odometry_noise`); after
-    Savitzky-Golay smoothing the relative error between two poses ``image_dt`` apart is
-    sigma * ||c - shift(c, k)||. A floor stands for the slow drift (OU velocity error).
+    With a twist in the odometry (nav_msgs/Odometry): complementary filter of pose and
+    twist over ``tau`` s (:meth:`FlightLog.fuse_twist`); the relative motion error over
+    ``image_dt`` s is the integrated twist noise plus the pull towards the noisy pose:
+    sigma^2 = s_v^2 dt image_dt + (alpha s_pose)^2 image_dt / dt + (v_drift image_dt)^2, with
+    v_drift the slow pose-velocity error (pose derivative vs twist). Without twist: the
+    positions are smoothed (Savitzky-Golay over ``tau`` s) and the attitude is used as
+    logged; the error comes from the odometry's own high-frequency noise, estimated
+    from the data. Floors (2 mm, 0.1 mrad) stand for the slow drift.
     """
     from scipy.signal import savgol_coeffs
 
-    nz = log.odometry_noise(max(smoothing, 1.0))
+    info = log.fuse_twist(tau) if tau > 0 else None
+    if info is not None and np.isfinite(info["lin"]) and np.isfinite(info["pos"]):
+        n = max(image_dt / info["dt"], 1.0)
+        drift = info["drift"] if np.isfinite(info["drift"]) else 0.0
+        st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["pos"]) ** 2 * n
+                     + (drift * image_dt) ** 2)
+        sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["att"]) ** 2 * n)
+        return (max(float(st), 0.002), max(float(sr), 1e-4)), f"odometry pose fused with its twist (tau {tau:g} s)"
+    nz = log.odometry_noise(max(tau, 1.0))
     pos, att, rate = nz["pos"], nz["att"], nz["rate"]
     if not np.isfinite(pos):
-        return 0.05, 0.002
-    k = max(int(round(rate * image_dt)), 1)
-    n = log._savgol(smoothing) if smoothing > 0 else None
-    if n is None:
-        g = np.sqrt(2.0)
-    else:
-        c = savgol_coeffs(n, 2)
+        return (0.05, 0.003), "odometry used as logged (too short/irregular to assess its noise)"
+    g_att = np.sqrt(2.0)
+    g_pos = g_att
+    if tau > 0 and log.smooth_odometry(tau):
+        k = max(int(round(rate * image_dt)), 1)
+        c = savgol_coeffs(log._savgol(tau), 2)
         pad = np.concatenate([c, np.zeros(k)])
-        g = float(np.linalg.norm(pad - np.roll(pad, k)))
-    return max(pos * g, 0.003), max(att * g, 1e-4)
+        g_pos = float(np.linalg.norm(pad - np.roll(pad, k)))
+        note = f"odometry positions smoothed over {tau:g} s (no twist in the log)"
+    else:
+        note = "odometry used as logged"
+    return (max(pos * g_pos, 0.002), max(att * g_att, 1e-4)), note
 
 
 def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, **options) -> list:
@@ -134,9 +149,9 @@ def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, **o
 @click.option("--png", type=click.Path(dir_okay=False), default=None,
               help="Write a few frames as image | depth | sigma panels (PNG).")
 @click.option("--max-frames", type=click.IntRange(min=1), default=None, help="Process at most N images.")
-@click.option("--odom-smoothing", type=click.FloatRange(min=0), default=1.0, show_default=True,
-              help="Smooth the odometry over this many seconds (quadratic Savitzky-Golay) before "
-                   "interpolating poses; 0 = off.")
+@click.option("--odom-smoothing", type=click.FloatRange(min=0), default=2.0, show_default=True,
+              help="Time constant (s) of the complementary filter of odometry pose and twist (or "
+                   "of the position smoothing when the odometry has no twist); 0 = poses as logged.")
 @click.option("--motion-sigma", default=None, metavar="M,RAD",
               help="1-sigma error of the frame-to-frame camera motion (translation m, rotation "
                    "rad) used in the depth variance. Default: estimated from the odometry.")
@@ -188,12 +203,11 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
         if frame is None:
             echo("warning: the log has no geodetic origin or GNSS fix: poses stay in the odometry "
                  "ENU frame")
-        if odom_smoothing > 0 and not flog.smooth_odometry(odom_smoothing):
-            echo("note: odometry too short or irregular to smooth; using it as logged")
         n_img = flog.count_images()
         image_dt = (stamps[-1] - stamps[0]) / max(n_img - 1, 1) if n_img > 1 else 0.1
-        if ms is None:
-            ms = auto_motion_sigma(flog, odom_smoothing, image_dt)
+        ms_auto, note = prepare_odometry(flog, odom_smoothing, image_dt)
+        echo(f"note: {note}")
+        ms = ms or ms_auto
         traj_map = frame.enu_to_map(pos_enu) if frame is not None else pos_enu
         est = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=ms, depth_min=depth_min)
         outdir = Path(outdir)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import click
 
 from uavnav.errors import InputError
@@ -117,11 +119,13 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
         xs, ys = dem.to_planning([sx, gx], [sy, gy], coords_crs)
         if not np.all(np.isfinite(np.r_[xs, ys])):
             raise InputError("--start/--goal could not be transformed into the DEM's CRS")
-        with progress(length=dem.height, label="coarse model") as bar:
-            plan = plan_route(dem, (xs[0], ys[0]), (xs[1], ys[1]), weights=wts, level=level,
-                              algorithm=algorithm, refine_to=refine_to, corridor=corridor, agl=agl,
-                              climb_weight=climb_weight, simplify=simplify, max_spacing=max_spacing,
-                              progress=bar.update)
+        kw = dict(weights=wts, level=level, algorithm=algorithm, refine_to=refine_to, corridor=corridor,
+                  agl=agl, climb_weight=climb_weight, simplify=simplify, max_spacing=max_spacing)
+        if sys.stderr.isatty():  # the bar only where a person watches (no stray label in logs)
+            with progress(length=dem.height, label="coarse model (DEM rows)") as bar:
+                plan = plan_route(dem, (xs[0], ys[0]), (xs[1], ys[1]), progress=bar.update, **kw)
+        else:
+            plan = plan_route(dem, (xs[0], ys[0]), (xs[1], ys[1]), **kw)
         r = plan.route
         r.props["planning_crs_name"] = pname
         lon, lat = crs_to_lonlat(r.crs, r.xy[:, 0], r.xy[:, 1])

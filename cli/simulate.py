@@ -25,12 +25,66 @@ from .options import echo, handle_errors, progress
 
 # The sample world: around La Honda, California (the paper's test site), UTM 10N.
 SAMPLE_CENTER = (-122.2740, 37.3190)
-SAMPLE_START = (-122.2762, 37.3181)
-SAMPLE_GOAL = (-122.2737, 37.3192)
+SAMPLE_START = (-122.2808, 37.3215)
+SAMPLE_GOAL = (-122.2797, 37.3210)
 SAMPLE_GEOID = -32.0
 EPOCH_S = 1_700_000_000  # log time of t = 0 (2023-11-14T22:13:20Z), fixed for reproducibility
 
 NOISE_FIELDS = [f.name for f in fields(SensorNoise)]
+
+
+NOISE_UNITS = {
+    "gps_rate": "Hz", "gps_white_h": "m", "gps_white_v": "m", "gps_markov_h": "m", "gps_markov_v": "m",
+    "gps_tau": "s", "imu_rate": "Hz", "gyro_noise": "rad/s", "gyro_bias": "rad/s",
+    "gyro_bias_walk": "rad/s/sqrt(s)", "accel_noise": "m/s^2", "accel_bias": "m/s^2", "orient_rp": "rad",
+    "orient_yaw": "rad", "odom_rate": "Hz", "odom_drift_vel_h": "m/s", "odom_drift_vel_v": "m/s",
+    "odom_drift_tau": "s", "odom_yaw_drift_rate": "rad/s", "odom_pos_white": "m", "odom_att_white": "rad",
+    "odom_vel_noise": "m/s", "image_noise": "DN (8-bit)",
+}
+NOISE_TEXT = {
+    "gps_white_h": "GPS white error, east/north", "gps_white_v": "GPS white error, up",
+    "gps_markov_h": "GPS Gauss-Markov error, east/north", "gps_markov_v": "GPS Gauss-Markov error, up",
+    "gps_tau": "GPS Gauss-Markov time constant", "gps_rate": "GPS fix rate",
+    "imu_rate": "IMU rate", "gyro_noise": "gyro white noise per sample", "gyro_bias": "gyro constant bias",
+    "gyro_bias_walk": "gyro bias random walk", "accel_noise": "accelerometer white noise",
+    "accel_bias": "accelerometer bias", "orient_rp": "IMU orientation error, roll/pitch",
+    "orient_yaw": "IMU orientation error, yaw", "odom_rate": "odometry rate",
+    "odom_drift_vel_h": "odometry drift velocity (OU), horizontal",
+    "odom_drift_vel_v": "odometry drift velocity (OU), vertical",
+    "odom_drift_tau": "odometry drift time constant",
+    "odom_yaw_drift_rate": "odometry yaw drift rate (OU)", "odom_pos_white": "odometry white position noise",
+    "odom_att_white": "odometry white attitude noise", "odom_vel_noise": "odometry twist noise",
+    "image_noise": "camera read noise",
+}
+
+
+def _noise_help() -> str:
+    d = SensorNoise().as_dict()
+    return "\n".join(f"  {k:20s} {NOISE_TEXT[k]} [{d[k]:g} {NOISE_UNITS[k]}]" for k in d)
+
+
+HELP = """Simulate a low-altitude flight over a synthetic world and write its log and truth.
+
+\b
+Outputs in OUTDIR:
+  dem.tif          procedural DEM (float32 m AMSL, nodata -9999, CRS --crs); not with --dem
+  NAME.mcap        flight log, ROS 2 topics (CDR, zstd chunks, summary):
+                   /camera/image_raw (Image mono8) or /camera/image_raw/compressed,
+                   /camera/camera_info, /fix (NavSatFix, 5 Hz, ellipsoidal altitude),
+                   /imu/data (Imu, 100 Hz), /odom (Odometry, 50 Hz, ENU frame 'odom',
+                   child base_link FLU), /odom/origin (GeoPointStamped), /tf_static
+                   (base_link -> camera_optical)
+  NAME.truth.npz   ground truth (uavnav.truth.Truth.load): true poses, intrinsics,
+                   terrain, obstacles, noise figures; true depth re-rendered on demand
+
+\b
+Frames: map = x east, y north in the CRS, z m AMSL; odom = ENU at the origin
+(the start point on the ground); base_link FLU; camera_optical x right, y down,
+z forward. Units: metres, seconds, radians (degrees where an option says so).
+
+\b
+Sensor noise (1 sigma; change with --noise NAME=VALUE; defaults in brackets):
+""" + _noise_help()
 
 
 def _lonlat(ctx, param, value):
@@ -73,7 +127,7 @@ def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
                        hf.crs, None if hf.valid is None else hf.valid[i0:i1, j0:j1].copy())
 
 
-@click.command("simulate", context_settings={"max_content_width": 100})
+@click.command("simulate", help=HELP, context_settings={"max_content_width": 100})
 @click.option("-o", "--outdir", type=click.Path(file_okay=False), required=True,
               help="Output directory: dem.tif, NAME.mcap, NAME.truth.npz (each written atomically).")
 @click.option("--name", default="flight", show_default=True, help="Base name of the log and truth files.")
@@ -105,7 +159,7 @@ def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
 @click.option("--geoid-offset", type=float, default=SAMPLE_GEOID, show_default=True,
               help="Geoid undulation N, metres (ellipsoidal height = orthometric + N); the GPS and the "
                    "odometry origin report ellipsoidal heights.")
-@click.option("--agl", type=click.FloatRange(2, 500), default=30.0, show_default=True,
+@click.option("--agl", type=click.FloatRange(2, 500), default=25.0, show_default=True,
               help="Minimum flight height above the ground along the track, metres.")
 @click.option("--speed", type=click.FloatRange(0.5, 40), default=9.0, show_default=True,
               help="Horizontal ground speed, m/s.")
@@ -115,21 +169,26 @@ def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
               help="Stop after this many camera frames (default: fly the whole line).")
 @click.option("--rate", type=click.FloatRange(1, 60), default=10.0, show_default=True,
               help="Camera frame rate, Hz.")
-@click.option("--width", type=click.IntRange(16, 4096), default=320, show_default=True, help="Image width, px.")
-@click.option("--height", type=click.IntRange(16, 4096), default=240, show_default=True, help="Image height, px.")
+@click.option("--width", type=click.IntRange(16, 4096), default=320, show_default=True,
+              help="Image width, px.")
+@click.option("--height", type=click.IntRange(16, 4096), default=240, show_default=True,
+              help="Image height, px.")
 @click.option("--hfov", type=click.FloatRange(5, 150), default=70.0, show_default=True,
               help="Horizontal field of view, degrees (square pixels, centred principal point).")
 @click.option("--pitch", type=click.FloatRange(-10, 90), default=25.0, show_default=True,
               help="Camera depression below the body's forward axis, degrees (positive looks down).")
-@click.option("--buildings", type=click.IntRange(0), default=6, show_default=True, help="Number of buildings (boxes).")
-@click.option("--trees", type=click.IntRange(0), default=40, show_default=True, help="Number of trees (cylinders).")
-@click.option("--poles", type=click.IntRange(0), default=6, show_default=True,
-              help="Number of poles/towers (thin cylinders, some taller than --agl).")
+@click.option("--buildings", type=click.FloatRange(0), default=3.0, show_default=True,
+              help="Buildings (yawed boxes, 6-25 m tall) per 100 m of flight line.")
+@click.option("--trees", type=click.FloatRange(0), default=12.0, show_default=True,
+              help="Trees (cylinders r 1.5-4 m, 8-30 m tall) per 100 m of flight line.")
+@click.option("--poles", type=click.FloatRange(0), default=2.0, show_default=True,
+              help="Poles/towers (thin cylinders, 0.7-1.6 x --agl tall) per 100 m of flight line.")
 @click.option("--corridor", type=click.FloatRange(5, 1000), default=60.0, show_default=True,
               help="Obstacles are placed within this distance of the flight line, metres.")
 @click.option("--noise", "noise_kv", multiple=True, callback=_noise_overrides, metavar="NAME=VALUE",
-              help="Override a sensor noise figure (repeatable), e.g. --noise gps_white_h=2. Names and "
-                   "units: see 'Sensor noise' below.")
+              help="Override a sensor noise figure (repeatable), e.g. --noise gps_white_h=2. "
+                   "Names, units and "
+                   "defaults: see 'Sensor noise' above.")
 @click.option("--encoding", type=click.Choice(["ros2", "protobuf"]), default="ros2", show_default=True,
               help="ros2: ROS 2 messages in CDR (ros2msg schemas); protobuf: Foxglove schemas.")
 @click.option("--compressed", type=click.Choice(["none", "jpeg", "png"]), default="none", show_default=True,
@@ -138,33 +197,6 @@ def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
 def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only, center, size, cell,
              relief, crs, geoid_offset, agl, speed, turn_sigma, max_frames, rate, width, height, hfov,
              pitch, buildings, trees, poles, corridor, noise_kv, encoding, compressed) -> None:
-    """Simulate a low-altitude flight over a synthetic world and write its log and truth.
-
-    \b
-    Outputs in OUTDIR:
-      dem.tif          procedural DEM (float32 m AMSL, nodata -9999, CRS --crs); not with --dem
-      NAME.mcap        flight log, ROS 2 topics (CDR, zstd chunks, summary):
-                       /camera/image_raw (Image mono8) or /camera/image_raw/compressed,
-                       /camera/camera_info, /fix (NavSatFix, 5 Hz, ellipsoidal altitude),
-                       /imu/data (Imu, 100 Hz), /odom (Odometry, 50 Hz, ENU frame 'odom',
-                       child base_link FLU), /odom/origin (GeoPointStamped), /tf_static
-                       (base_link -> camera_optical)
-      NAME.truth.npz   ground truth (uavnav.truth.Truth.load): true poses, intrinsics,
-                       terrain, obstacles, noise figures; true depth re-rendered on demand
-
-    \b
-    Frames: map = x east, y north in the CRS, z m AMSL; odom = ENU at the origin
-    (the start point on the ground); base_link FLU; camera_optical x right, y down,
-    z forward. Units: metres, seconds, radians (degrees where an option says so).
-
-    \b
-    Sensor noise (1-sigma, --noise NAME=VALUE):
-      gps_white_h/_v m, gps_markov_h/_v m, gps_tau s, gps_rate Hz; gyro_noise rad/s,
-      gyro_bias rad/s, gyro_bias_walk rad/s/sqrt(s), accel_noise/accel_bias m/s^2,
-      orient_rp/orient_yaw rad, imu_rate Hz; odom_drift_vel_h/_v m/s, odom_drift_tau s,
-      odom_yaw_drift_rate rad/s, odom_pos_white m, odom_att_white rad, odom_vel_noise
-      m/s, odom_rate Hz; image_noise DN (8-bit).
-    """
     t_start = time.perf_counter()
     out = Path(outdir)
     noise = SensorNoise(**{**SensorNoise().as_dict(), **noise_kv})
@@ -183,7 +215,8 @@ def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only
         dem_out = out / "dem.tif"
         write_dem(dem_out, hf, tags={"UAVNAV_SEED": seed, "UAVNAV_GEOID_OFFSET_M": geoid_offset,
                                      "UAVNAV_SOURCE": "uavnav simulate (procedural fBm + ridged noise)"})
-        echo(f"wrote {dem_out} ({hf.nx}x{hf.ny} cells of {hf.dx:g} m, {hf.z.min():.0f}-{hf.z.max():.0f} m AMSL,"
+        echo(f"wrote {dem_out} ({hf.nx}x{hf.ny} cells of {hf.dx:g} m, "
+             f"{hf.z.min():.0f}-{hf.z.max():.0f} m AMSL,"
              f" {crs_to_string(hf.crs)})")
         if terrain_only:
             return
@@ -220,11 +253,20 @@ def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only
 
     # Obstacles along the flown part of the line.
     flown = traj.position(np.linspace(0, duration, max(int(duration * speed / 2), 2)))[:, :2]
-    obstacles = place_obstacles(hf, flown, rng_obst, n_buildings=buildings, n_trees=trees, n_poles=poles,
-                                corridor=corridor, agl=agl)
+    per = traj.speed * duration / 100.0
+    track_t = np.linspace(0, duration, len(flown))
+    track = traj.position(track_t)
+
+    def flight_z(x, y):
+        return float(track[np.argmin(np.hypot(track[:, 0] - x, track[:, 1] - y)), 2])
+
+    obstacles = place_obstacles(hf, flown, rng_obst, n_buildings=int(round(buildings * per)),
+                                n_trees=int(round(trees * per)), n_poles=int(round(poles * per)),
+                                corridor=corridor, agl=agl, flight_z=flight_z)
     # Keep the terrain that can be seen (within 4 km of the flight) for the truth and the renderer.
     m = 4000.0
-    hf_w = _crop(hf, flown[:, 0].min() - m, flown[:, 0].max() + m, flown[:, 1].min() - m, flown[:, 1].max() + m)
+    hf_w = _crop(hf, flown[:, 0].min() - m, flown[:, 0].max() + m,
+                 flown[:, 1].min() - m, flown[:, 1].max() + m)
     world = World(hf_w, obstacles)
     scene = Scene(world)
     camera = PinholeCamera.from_hfov(width, height, hfov)
@@ -260,7 +302,8 @@ def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only
         sel = keep(getattr(sens, f"{pre}_t"))
         for f in fields(sens):
             v = getattr(sens, f.name)
-            if f.name.startswith(pre + "_") and isinstance(v, np.ndarray) and v.ndim >= 1 and len(v) == len(sel):
+            if (f.name.startswith(pre + "_") and isinstance(v, np.ndarray) and v.ndim >= 1
+                    and len(v) == len(sel)):
                 setattr(sens, f.name, v[sel])
     inp = LogInputs(epoch_ns=EPOCH_S * 1_000_000_000, camera_t=cam_t, images=images, camera=camera,
                     T_base_cam=T_base_cam, sensors=sens, origin=origin)
@@ -293,9 +336,11 @@ def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only
     files = [p for p in (dem_out, log_path, truth_path) if p is not None]
     echo(f"simulated {duration:.1f} s, {traj.speed * duration:.0f} m at {speed:g} m/s, "
          f"{hag.min():.0f}-{hag.max():.0f} m above ground; {len(obstacles)} obstacles "
-         f"({sum(o.kind == 'building' for o in obstacles)} buildings, {sum(o.kind == 'tree' for o in obstacles)} "
+         f"({sum(o.kind == 'building' for o in obstacles)} buildings, "
+         f"{sum(o.kind == 'tree' for o in obstacles)} "
          f"trees, {sum(o.kind == 'pole' for o in obstacles)} poles)")
-    echo(f"rendered {n_frames} frames {width}x{height} in {t_render:.1f} s ({n_frames / max(t_render, 1e-9):.1f} "
+    echo(f"rendered {n_frames} frames {width}x{height} in {t_render:.1f} s "
+         f"({n_frames / max(t_render, 1e-9):.1f} "
          f"frames/s); {len(sens.gps_t)} fixes, {len(sens.imu_t)} IMU, {len(sens.odom_t)} odometry messages")
     for p in files:
         echo(f"wrote {p} ({p.stat().st_size / 1e6:.2f} MB)")

@@ -141,9 +141,20 @@ class WeightedSum:
 
     def edge_weights(self, graph: GridGraph, fields: CellFields) -> np.ndarray:
         """(K, 8) float64 edge costs, ``inf`` where there is no neighbour."""
+        # Terms of the form L (q_u + q_v) / 2 are summed per cell first (same sum, fewer
+        # (K, 8) temporaries: the coarse grids have ~250k cells).
+        cell = [(a, o) for a, o in self.terms if isinstance(o, _CellTerm)]
         w = np.zeros(graph.nbr.shape, np.float64)
+        if cell:
+            q = sum(a * o.q(fields) for a, o in cell)
+            np.take(q, np.maximum(graph.nbr, 0), out=w, mode="clip")  # unbuffered
+            w += q[:, None]
+            w *= 0.5 * _planar(fields)[None, :]
         for a, o in self.terms:
-            w += a * o.edge_costs(graph, fields)
+            if isinstance(o, Distance) and o.k == 0.0:
+                w += a * _planar(fields)[None, :]
+            elif not isinstance(o, _CellTerm):
+                w += a * o.edge_costs(graph, fields)
         w[graph.nbr < 0] = np.inf
         return w
 

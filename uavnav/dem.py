@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import rasterio
 from rasterio.crs import CRS
-from rasterio.enums import Resampling
+from rasterio.enums import MaskFlags, Resampling
 from rasterio.errors import CRSError, RasterioError
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import transform as rio_transform
@@ -169,6 +169,8 @@ class Dem:
         self.src_crs = src_crs
         self.crs = crs
         self.z_units = unit
+        flags = self._ds.mask_flag_enums[band - 1]
+        self._nodata_only = all(f in (MaskFlags.nodata, MaskFlags.all_valid) for f in flags)
         tt = self._ds.transform
         self.transform = tt
         self.height, self.width = self._ds.height, self._ds.width
@@ -207,6 +209,11 @@ class Dem:
         if r1 <= r0 or c1 <= c0:
             return np.empty((max(r1 - r0, 0), max(c1 - c0, 0)), np.float32)
         win = Window(c0, r0, c1 - c0, r1 - r0)
+        if self._nodata_only:  # plain read + nodata compare: cheaper than a masked read
+            a = self._ds.read(self.band, window=win, out_dtype="float32")
+            if self._ds.nodata is not None and not np.isnan(self._ds.nodata):
+                a[a == np.float32(self._ds.nodata)] = np.nan
+            return self._to_metres(np.ma.MaskedArray(a, mask=False))
         a = self._ds.read(self.band, window=win, masked=True)
         return self._to_metres(a)
 
@@ -222,7 +229,7 @@ class Dem:
         return self._to_metres(a), f
 
     def _to_metres(self, a: np.ma.MaskedArray) -> np.ndarray:
-        z = np.ma.filled(a.astype(np.float32), np.nan)
+        z = np.ma.filled(a.astype(np.float32, copy=False), np.nan)
         if self._z_scale != 1.0 or self._z_offset != 0.0:
             z = z * np.float32(self._z_scale) + np.float32(self._z_offset)
         z[~np.isfinite(z)] = np.nan
@@ -231,14 +238,13 @@ class Dem:
     # -- coordinates -----------------------------------------------------------------------
     def xy_to_rowcol(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """Planning-CRS x, y (metres) to fractional row, col (cell centres at integer+0.5)."""
-        inv = ~self.transform
-        col, row = inv * (np.asarray(x, float), np.asarray(y, float))
-        return np.asarray(row), np.asarray(col)
+        t = self.transform  # north-up (rotated rasters are warped)
+        return (np.asarray(y, float) - t.f) / t.e, (np.asarray(x, float) - t.c) / t.a
 
     def rowcol_to_xy(self, row, col) -> tuple[np.ndarray, np.ndarray]:
         """Fractional row, col to planning-CRS x, y (pass i + 0.5 for the centre of cell i)."""
-        x, y = self.transform * (np.asarray(col, float), np.asarray(row, float))
-        return np.asarray(x), np.asarray(y)
+        t = self.transform
+        return t.c + t.a * np.asarray(col, float), t.f + t.e * np.asarray(row, float)
 
     def to_planning(self, x, y, coords_crs: str = "EPSG:4326") -> tuple[np.ndarray, np.ndarray]:
         """Points given in ``coords_crs`` (``EPSG:4326`` lon/lat, ``dem`` = the raster's own

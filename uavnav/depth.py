@@ -174,7 +174,7 @@ def predict_inverse_depth(rho, R, T, x, y):
 
     Returns rho' = rho / (r3.x~ + rho T_z) and d rho'/d rho = r3.x~ / (r3.x~ + rho T_z)^2.
     """
-    r3x = R[2, 0] * x + R[2, 1] * y + R[2, 2]
+    r3x = R[2][0] * x + R[2][1] * y + R[2][2]
     den = r3x + rho * T[2]
     with np.errstate(divide="ignore", invalid="ignore"):
         return rho / den, r3x / (den * den)
@@ -184,8 +184,8 @@ def _pixel_grid(K: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.n
     h, w = shape
     u = np.arange(w, dtype=np.float32)
     v = np.arange(h, dtype=np.float32)
-    x = (u - K[0, 2]) / K[0, 0]
-    y = (v - K[1, 2]) / K[1, 1]
+    x = (u - float(K[0, 2])) / float(K[0, 0])
+    y = (v - float(K[1, 2])) / float(K[1, 1])
     return np.broadcast_to(x[None, :], shape).copy(), np.broadcast_to(y[:, None], shape).copy()
 
 
@@ -224,22 +224,22 @@ class DirectSolver:
         if key not in self.cache:
             self.cache[key] = _pixel_grid(lev.K, lev.image1.shape)
         x, y = self.cache[key]
-        Rt = self.R.T
-        ax = (Rt[0, 0] * x + Rt[0, 1] * y + Rt[0, 2]).astype(np.float32)
-        ay = (Rt[1, 0] * x + Rt[1, 1] * y + Rt[1, 2]).astype(np.float32)
-        az = (Rt[2, 0] * x + Rt[2, 1] * y + Rt[2, 2]).astype(np.float32)
+        Rt = self.R.T.tolist()
+        ax = Rt[0][0] * x + Rt[0][1] * y + Rt[0][2]
+        ay = Rt[1][0] * x + Rt[1][1] * y + Rt[1][2]
+        az = Rt[2][0] * x + Rt[2][1] * y + Rt[2][2]
         return x, y, ax, ay, az
 
     def _warp(self, lev, geo, rho):
         x, y, ax, ay, az = geo
-        bx, by, bz = (np.float32(v) for v in self.b)
-        K = lev.K
+        bx, by, bz = (float(v) for v in self.b)
+        K = lev.K.tolist()
         d = az - rho * bz
-        inv = 1.0 / np.where(d > 1e-6, d, np.float32(np.nan))
+        inv = np.float32(1.0) / np.where(d > 1e-6, d, np.float32(np.nan))
         x0 = (ax - rho * bx) * inv
         y0 = (ay - rho * by) * inv
-        u0 = (K[0, 0] * x0 + K[0, 2]).astype(np.float32)
-        v0 = (K[1, 1] * y0 + K[1, 2]).astype(np.float32)
+        u0 = K[0][0] * x0 + K[0][2]
+        v0 = K[1][1] * y0 + K[1][2]
         # d x0 / d rho in normalised units of image 0
         gx = (x0 * bz - bx) * inv
         gy = (y0 * bz - by) * inv
@@ -365,7 +365,7 @@ DEFAULTS = dict(
     iterations=(2, 2, 3, 4),  # Gauss-Newton iterations per level, finest first
     sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
     sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
-    var_scale=2.0,         # correlation of neighbouring residuals (interpolation, blur)
+    var_scale=1.0,         # extra factor for correlated residuals (1 = none)
     damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
     min_information=1e-9,  # minimum window information (1/rho^2 units)
     depth_min=2.0,         # m; rho_max = 1/depth_min
@@ -426,11 +426,13 @@ class DepthEstimator:
         rho, p, a, b = self._state
         H, W = rho.shape
         x, y = self._x, self._y
+        R = [[float(v) for v in row] for row in R]  # Python floats keep float32 arrays float32
+        T = [float(v) for v in T]
         ok = np.isfinite(rho) & (rho > 0) & np.isfinite(p)
-        rho_s = np.where(ok, rho, 0).astype(np.float64)
-        Xx = R[0, 0] * x + R[0, 1] * y + R[0, 2] + rho_s * T[0]
-        Xy = R[1, 0] * x + R[1, 1] * y + R[1, 2] + rho_s * T[1]
-        Xz = R[2, 0] * x + R[2, 1] * y + R[2, 2] + rho_s * T[2]
+        rho_s = np.where(ok, rho, np.float32(0))
+        Xx = R[0][0] * x + R[0][1] * y + R[0][2] + rho_s * T[0]
+        Xy = R[1][0] * x + R[1][1] * y + R[1][2] + rho_s * T[1]
+        Xz = R[2][0] * x + R[2][1] * y + R[2][2] + rho_s * T[2]
         rho1, jac = predict_inverse_depth(rho_s, R, T, x, y)
         with np.errstate(divide="ignore", invalid="ignore"):
             u1 = np.rint(self.K[0, 0] * Xx / Xz + self.K[0, 2])
@@ -472,12 +474,12 @@ class DepthEstimator:
         """
         rho, p, _a, _b = self._state
         x, y = self._x, self._y
-        Rt = R.T
-        bvec = Rt @ T
+        bvec = [float(v) for v in np.asarray(R).T @ np.asarray(T)]
+        Rt = [[float(R[j][i]) for j in range(3)] for i in range(3)]
         r0 = np.nan_to_num(rho_p, nan=0.0)
-        ax = Rt[0, 0] * x + Rt[0, 1] * y + Rt[0, 2] - r0 * bvec[0]
-        ay = Rt[1, 0] * x + Rt[1, 1] * y + Rt[1, 2] - r0 * bvec[1]
-        az = Rt[2, 0] * x + Rt[2, 1] * y + Rt[2, 2] - r0 * bvec[2]
+        ax = Rt[0][0] * x + Rt[0][1] * y + Rt[0][2] - r0 * bvec[0]
+        ay = Rt[1][0] * x + Rt[1][1] * y + Rt[1][2] - r0 * bvec[1]
+        az = Rt[2][0] * x + Rt[2][1] * y + Rt[2][2] - r0 * bvec[2]
         with np.errstate(divide="ignore", invalid="ignore"):
             x0 = ax / az
             y0 = ay / az
@@ -486,7 +488,7 @@ class DepthEstimator:
         st = cv2.remap(cv2.merge([np.nan_to_num(rho, nan=0.0).astype(np.float32),
                                   np.nan_to_num(p, nan=0.0).astype(np.float32)]),
                        u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0))
-        rho_b, jac = predict_inverse_depth(st[..., 0].astype(np.float64), R, T, x0, y0)
+        rho_b, jac = predict_inverse_depth(st[..., 0], R, T, x0, y0)
         ok = np.isfinite(rho_p) & np.isfinite(rho_b) & (np.abs(rho_b - rho_p) < 0.05 * rho_p)
         ok &= st[..., 1] > 0
         pq = self.params
@@ -549,7 +551,8 @@ class DepthEstimator:
         t3 = time.perf_counter()
         self._add_time("measure", t3 - t2)
         m = solver.last
-        var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho), *p["motion_sigma"])
+        var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho),
+                                         *(float(v) for v in p["motion_sigma"]))
         var_m = var_m.astype(np.float32)
         meas_ok = np.isfinite(m.rho) & np.isfinite(var_m) & (var_m > 0)
         fused = self._fuse(prior, m.rho, var_m, meas_ok)

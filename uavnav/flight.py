@@ -195,8 +195,8 @@ class Trajectory:
     """
 
     def __init__(self, terrain: Heightfield, waypoints_xy: np.ndarray, agl: float, speed: float,
-                 rng: np.random.Generator, turn_sigma: float = 25.0, clearance_radius: float = 8.0,
-                 lookahead: float = 40.0, attitude_jitter: float = np.radians(0.6),
+                 rng: np.random.Generator, turn_sigma: float = 25.0, clearance_radius: float = 5.0,
+                 lookahead: float = 25.0, attitude_jitter: float = np.radians(0.6),
                  jitter_tau: float = 0.8, trim_pitch: float = np.radians(3.0)):
         if speed <= 0 or agl <= 0:
             raise InputError("speed and height above ground must be positive")
@@ -215,7 +215,8 @@ class Trajectory:
         # Highest ground in a disc around each track point.
         ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
         offs = np.concatenate([[[0.0, 0.0]], clearance_radius * np.column_stack([np.cos(ang), np.sin(ang)])])
-        g = np.max(terrain.height(xy[:, None, 0] + offs[None, :, 0], xy[:, None, 1] + offs[None, :, 1]), axis=1)
+        g = np.max(terrain.height(xy[:, None, 0] + offs[None, :, 0], xy[:, None, 1] + offs[None, :, 1]),
+                   axis=1)
         win = max(int(2 * lookahead / ds) | 1, 3)
         env = maximum_filter1d(g, win, mode="nearest")
         sm = gaussian_filter1d(env, lookahead / (3.0 * ds), mode="nearest")
@@ -223,6 +224,7 @@ class Trajectory:
         zref = gaussian_filter1d(np.maximum(gaussian_filter1d(zref, 2.0 / ds, mode="nearest"), g + agl),
                                  1.0 / ds, mode="nearest")
         self.duration = self.length / self.speed
+        self._terrain = terrain
         self._s = s
         self.ground = g
         self._px = CubicSpline(s, xy[:, 0])
@@ -269,9 +271,9 @@ class Trajectory:
         return Pose(t, pos, vel, acc, rot, omega)
 
     def height_above_ground(self, t) -> np.ndarray:
-        s = np.clip(np.asarray(t, float) * self.speed, 0, self.length)
-        gz = np.interp(s, self._s, self.ground)
-        return self._pz(s) - gz
+        """Height above the terrain directly below (m) at times ``t``."""
+        p = self.position(t)
+        return p[:, 2] - self._terrain.height(p[:, 0], p[:, 1])
 
 
 @dataclass
@@ -355,11 +357,13 @@ def simulate_sensors(traj: Trajectory, origin, noise: SensorNoise, rng: np.rando
     r_enu_map = enu_rot(it)
     r_enu_base = r_enu_map * pi.rotation
     bias = rng.standard_normal(3) * noise.gyro_bias
-    walk = np.cumsum(rng.standard_normal((len(it), 3)), axis=0) * noise.gyro_bias_walk * np.sqrt(1.0 / noise.imu_rate)
+    walk = (np.cumsum(rng.standard_normal((len(it), 3)), axis=0)
+            * noise.gyro_bias_walk * np.sqrt(1.0 / noise.imu_rate))
     gyro = pi.omega_body + bias + walk + rng.standard_normal((len(it), 3)) * noise.gyro_noise
     a_enu = r_enu_map.apply(pi.acceleration)
     f_body = r_enu_base.inv().apply(a_enu + up_g)
-    accel = f_body + rng.standard_normal(3) * noise.accel_bias + rng.standard_normal((len(it), 3)) * noise.accel_noise
+    accel = (f_body + rng.standard_normal(3) * noise.accel_bias
+             + rng.standard_normal((len(it), 3)) * noise.accel_noise)
     oerr = rng.standard_normal((len(it), 3)) * np.array([noise.orient_yaw, noise.orient_rp, noise.orient_rp])
     r_imu = Rotation.from_euler("ZYX", oerr) * r_enu_base  # error applied in the ENU frame
 
@@ -379,7 +383,8 @@ def simulate_sensors(traj: Trajectory, origin, noise: SensorNoise, rng: np.rando
     r_true = r_enu_map_o * po.rotation
     err_pos = drift + werr
     odom_pos = pe_o + err_pos
-    r_odom = Rotation.from_euler("ZYX", np.column_stack([yaw_drift + aerr[:, 0], aerr[:, 1], aerr[:, 2]])) * r_true
+    r_odom = Rotation.from_euler(
+        "ZYX", np.column_stack([yaw_drift + aerr[:, 0], aerr[:, 1], aerr[:, 2]])) * r_true
     v_enu = r_enu_map_o.apply(po.velocity)
     lin = r_true.inv().apply(v_enu) + rng.standard_normal((len(ot), 3)) * noise.odom_vel_noise
     ang = po.omega_body + rng.standard_normal((len(ot), 3)) * noise.gyro_noise

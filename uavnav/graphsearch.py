@@ -72,39 +72,36 @@ def grid_graph(rows, cols) -> GridGraph:
 
 
 def dense_graph(valid: np.ndarray) -> GridGraph:
-    """Graph of the ``True`` cells of a (H, W) mask."""
+    """Graph of the ``True`` cells of a (H, W) mask (index image, no sorting)."""
+    h, w = valid.shape
     r, c = np.nonzero(valid)
-    return grid_graph(r, c)
+    if r.size == 0:
+        raise NoPathError("empty search region")
+    idx = np.full((h + 2, w + 2), -1, np.int32)
+    idx[r + 1, c + 1] = np.arange(r.size, dtype=np.int32)
+    nbr = np.empty((r.size, 8), np.int32)
+    for k, (dr, dc) in enumerate(OFFSETS):
+        nbr[:, k] = idx[r + 1 + dr, c + 1 + dc]
+    stride = w + 2
+    return GridGraph(r.astype(np.int64), c.astype(np.int64), nbr, (r + 1).astype(np.int64) * stride + c + 1,
+                     stride)
 
 
-@nb.njit(cache=True)
-def _heap_push(hk, hv, n, key, val):
-    if n == hk.shape[0]:
-        nk = np.empty(2 * n, np.float64)
-        nv = np.empty(2 * n, np.int32)
-        nk[:n] = hk
-        nv[:n] = hv
-        hk, hv = nk, nv
-    i = n
-    hk[i] = key
-    hv[i] = val
+@nb.njit(cache=True, inline="always")
+def _sift_up(hk, hv, pos, i):
     while i > 0:
         p = (i - 1) >> 1
         if hk[p] <= hk[i]:
             break
         hk[p], hk[i] = hk[i], hk[p]
         hv[p], hv[i] = hv[i], hv[p]
+        pos[hv[p]] = p
+        pos[hv[i]] = i
         i = p
-    return hk, hv, n + 1
 
 
-@nb.njit(cache=True)
-def _heap_pop(hk, hv, n):
-    key, val = hk[0], hv[0]
-    n -= 1
-    hk[0] = hk[n]
-    hv[0] = hv[n]
-    i = 0
+@nb.njit(cache=True, inline="always")
+def _sift_down(hk, hv, pos, i, n):
     while True:
         a = 2 * i + 1
         if a >= n:
@@ -115,40 +112,57 @@ def _heap_pop(hk, hv, n):
             break
         hk[m], hk[i] = hk[i], hk[m]
         hv[m], hv[i] = hv[i], hv[m]
+        pos[hv[m]] = m
+        pos[hv[i]] = i
         i = m
-    return key, val, n
 
 
 @nb.njit(cache=True)
 def _search(nbr, w, px, py, rate, start, goal):
+    """Dijkstra / A* with an indexed binary heap (decrease-key): O(K) memory."""
     k_nodes = nbr.shape[0]
     dist = np.full(k_nodes, np.inf)
     pred = np.full(k_nodes, -1, np.int32)
-    closed = np.zeros(k_nodes, np.bool_)
-    hk = np.empty(1024, np.float64)
-    hv = np.empty(1024, np.int32)
+    pos = np.full(k_nodes, -1, np.int32)  # heap slot, -1 = never queued, -2 = closed
+    hk = np.empty(k_nodes, np.float64)
+    hv = np.empty(k_nodes, np.int32)
     gx, gy = px[goal], py[goal]
     dist[start] = 0.0
-    hk, hv, n = _heap_push(hk, hv, 0, rate * np.hypot(px[start] - gx, py[start] - gy), start)
+    hk[0] = rate * np.hypot(px[start] - gx, py[start] - gy)
+    hv[0] = start
+    pos[start] = 0
+    n = 1
     nexp = 0
     while n > 0:
-        _, u, n = _heap_pop(hk, hv, n)
-        if closed[u]:
-            continue
-        closed[u] = True
+        u = hv[0]
+        n -= 1
+        if n > 0:
+            hk[0] = hk[n]
+            hv[0] = hv[n]
+            pos[hv[0]] = 0
+            _sift_down(hk, hv, pos, 0, n)
+        pos[u] = -2
         nexp += 1
         if u == goal:
             break
         du = dist[u]
         for k in range(8):
             v = nbr[u, k]
-            if v < 0 or closed[v]:
+            if v < 0 or pos[v] == -2:
                 continue
             nd = du + w[u, k]
             if nd < dist[v]:
                 dist[v] = nd
                 pred[v] = u
-                hk, hv, n = _heap_push(hk, hv, n, nd + rate * np.hypot(px[v] - gx, py[v] - gy), v)
+                key = nd + rate * np.hypot(px[v] - gx, py[v] - gy)
+                i = pos[v]
+                if i < 0:
+                    i = n
+                    n += 1
+                hk[i] = key
+                hv[i] = v
+                pos[v] = i
+                _sift_up(hk, hv, pos, i)
     return dist[goal], pred, nexp
 
 

@@ -383,6 +383,31 @@ def parse_extrinsic(text: str) -> np.ndarray:
     return T
 
 
+def _qmul(a, b):
+    """Hamilton product of scalar-last quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])
+
+
+def _qhalf(q):
+    """Half of a rotation (scalar-last, w >= 0 assumed for small rotations)."""
+    w = np.sqrt(max(0.5 * (1.0 + q[3]), 0.0))
+    if w < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    return np.array([q[0] / (2 * w), q[1] / (2 * w), q[2] / (2 * w), w])
+
+
+def _qrot(q, v):
+    """Rotate vector v by quaternion q (scalar-last)."""
+    u = q[:3]
+    w = q[3]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
 def local_tmerc(lon0: float, lat0: float) -> str:
     """PROJ string of a transverse Mercator CRS centred on (lon0, lat0), metres."""
     return (f"+proj=tmerc +lat_0={lat0:.9f} +lon_0={lon0:.9f} +k=1 +x_0=0 +y_0=0 "
@@ -431,7 +456,7 @@ class FlightLog:
         counts: dict[str, int] = {}
         dec = self._decoders()
         small_roles = ("camera_info", "odom", "fix", "origin", "tf")
-        odom: dict[str, list] = {"t": [], "p": [], "q": [], "cov": []}
+        odom: dict[str, list] = {"t": [], "p": [], "q": [], "cov": [], "tw": [], "twcov": []}
         fixes: list[tuple[float, float, float, float]] = []
         tfs: dict[tuple[str, str], np.ndarray] = {}
         self._camera_info = None
@@ -512,6 +537,11 @@ class FlightLog:
             cov = odom["cov"]
             self._odom_cov = (np.asarray(cov, dtype=np.float32)[order][keep]
                               if cov and all(c is not None for c in cov) else None)
+            tw = odom["tw"]
+            self._odom_twist = (np.asarray(tw, float)[order][keep]
+                                if tw and len(tw) == len(odom["t"]) and np.any(tw) else None)
+            twc = [c for c in odom["twcov"] if c is not None]
+            self._twist_var = np.median(np.asarray(twc), axis=0) if twc else None
             if np.any(np.diff(t) < 0) or np.any(np.diff(np.asarray(odom["t"])) < 0):
                 self.warnings.append("odometry messages were out of order; sorted by stamp")
         else:
@@ -519,6 +549,8 @@ class FlightLog:
             self._odom_p = np.zeros((0, 3))
             self._odom_q = np.zeros((0, 4))
             self._odom_cov = None
+            self._odom_twist = None
+            self._twist_var = None
         self._fixes = np.asarray(fixes, dtype=float).reshape(-1, 4)
         self._tfs = tfs
         self._scanned = True
@@ -526,7 +558,9 @@ class FlightLog:
     def _role_for_topic(self, topic, topic_role, counts) -> str | None:
         for role, name in self._overrides.items():
             if name is not None and name == topic:
-                return role
+                tr = topic_role.get(topic)
+                ok = tr in (None, role) or {tr, role} == {"fix", "origin"}
+                return role if ok else None  # wrong type: refused in _select
         role = topic_role.get(topic)
         if role is not None and self._overrides.get(role) is not None:
             return None  # the user chose another topic for this role
@@ -541,6 +575,10 @@ class FlightLog:
                 if over not in names:
                     raise InputError(f"--{role.replace('_', '-')}-topic {over}: no such topic; "
                                      + self._inventory().listing())
+                t = next(t for t in topics if t.topic == over)
+                if t.role is not None and t.role != role and not (role == "fix" and t.role == "origin"):
+                    raise InputError(f"--{role.replace('_', '-')}-topic {over}: type {t.type} is not a "
+                                     f"{role} type ({', '.join(_TYPES[role])})")
                 sel[role] = over
                 continue
             cands = [t for t in topics if t.role == role and t.count > 0 and t.decodable]
@@ -573,6 +611,11 @@ class FlightLog:
         odom["p"].append(_vec(pose.position))
         odom["q"].append(q / np.linalg.norm(q))
         odom["cov"].append(cov)
+        if hasattr(m, "twist"):  # body-frame (child frame) linear and angular velocity
+            tw = m.twist.twist
+            odom["tw"].append(np.concatenate([_vec(tw.linear), _vec(tw.angular)]))
+            tc = np.diag(np.asarray(m.twist.covariance, float).reshape(6, 6))
+            odom["twcov"].append(tc if np.all(tc > 0) else None)
 
     # ------------------------------------------------------------------ public API
 
@@ -790,7 +833,7 @@ class FlightLog:
         return {"pos": white(p), "att": white(att), "rate": 1.0 / float(np.median(np.diff(self._odom_t))),
                 "gain": float(np.sum(c * c))}
 
-    def smooth_odometry(self, window_s: float) -> bool:
+    def smooth_odometry(self, window_s: float, attitude: bool = False) -> bool:
         """Smooth the odometry (quadratic Savitzky-Golay over ``window_s`` s) in place.
 
         Removes the white part of the odometry error before poses are interpolated (the
@@ -809,9 +852,83 @@ class FlightLog:
         flip = np.concatenate([[False], np.cumsum(np.sum(q[1:] * q[:-1], axis=1) < 0) % 2 == 1])
         q[flip] *= -1  # continuous quaternion sign before averaging components
         self._odom_p = savgol_filter(p, n, 2, axis=0, mode="interp")
-        qs = savgol_filter(q, n, 2, axis=0, mode="interp")
-        self._odom_q = qs / np.linalg.norm(qs, axis=1, keepdims=True)
+        if attitude:  # off by default: real attitude jitter is faster than the window
+            qs = savgol_filter(q, n, 2, axis=0, mode="interp")
+            self._odom_q = qs / np.linalg.norm(qs, axis=1, keepdims=True)
         return True
+
+    def fuse_twist(self, tau: float = 1.0) -> dict | None:
+        """Complementary filter of the odometry pose with its own twist (in place).
+
+        Between consecutive odometry samples the pose is propagated with the body-frame
+        twist (gyro and velocity: low noise, high bandwidth) and pulled towards the
+        logged pose with gain dt/tau (which carries the low-frequency truth). The
+        frame-to-frame camera motion then has the twist's small error instead of the
+        pose's white noise. Returns the per-sample noise figures used (``lin`` m/s,
+        ``ang`` rad/s, ``pos`` m, ``att`` rad, ``dt`` s, ``alpha``) or None when the log
+        has no twist (odometry is left as it is).
+        """
+        self._scan()
+        tw = self._odom_twist
+        t = self._odom_t
+        if tw is None or t.size < 3 or tau <= 0:
+            return None
+        if not hasattr(self, "_odom_p_raw"):
+            self._odom_p_raw, self._odom_q_raw = self._odom_p, self._odom_q
+        p_o, q_o = self._odom_p_raw, self._odom_q_raw
+        dt = np.diff(t)
+        n = t.size
+        # increments from the twist (trapezoid), in the body frame
+        w_mid = 0.5 * (tw[1:, 3:] + tw[:-1, 3:])
+        v_mid = 0.5 * (tw[1:, :3] + tw[:-1, :3])
+        dq = Rotation.from_rotvec(w_mid * dt[:, None]).as_quat()
+        p = np.empty_like(p_o)
+        q = np.empty_like(q_o)
+        p[0], q[0] = p_o[0], q_o[0]
+        alpha = np.clip(dt / tau, 0.0, 1.0)
+        qc = q_o[0].copy()
+        pc = p_o[0].copy()
+        for i in range(n - 1):  # a scalar recursion over odometry samples (not pixels)
+            qm = _qmul(qc, dq[i])
+            rm = _qrot(_qmul(qc, _qhalf(dq[i])), v_mid[i] * dt[i])
+            pm = pc + rm
+            qt = q_o[i + 1]
+            if np.dot(qm, qt) < 0:
+                qt = -qt
+            a = alpha[i]
+            qc = (1 - a) * qm + a * qt
+            qc /= np.sqrt(np.dot(qc, qc))
+            pc = (1 - a) * pm + a * p_o[i + 1]
+            p[i + 1], q[i + 1] = pc, qc
+        self._odom_p, self._odom_q = p, q
+        var = self._twist_var
+        nz = self.odometry_noise(1.0)
+        if var is None:  # no twist covariance: residual of the twist itself
+            from scipy.signal import savgol_filter
+
+            k = self._savgol(1.0)
+            if k is None:
+                var = np.full(6, np.nan)
+            else:
+                r = tw - savgol_filter(tw, k, 2, axis=0, mode="interp")
+                var = (np.median(np.abs(r), axis=0) * 1.4826) ** 2
+        # slow velocity error of the pose (drift): pose-derived velocity vs rotated twist
+        drift = float("nan")
+        k = self._savgol(2.0)
+        if k is not None:
+            from scipy.signal import savgol_filter
+
+            v_pose = savgol_filter(p_o, k, 2, deriv=1, delta=float(np.median(dt)), axis=0, mode="interp")
+            v_tw = Rotation.from_quat(q_o).apply(tw[:, :3])
+            v_tw = savgol_filter(v_tw, k, 2, axis=0, mode="interp")
+            dv = (v_pose - v_tw)[k // 2: -(k // 2) or None]
+            if dv.size:
+                drift = float(np.sqrt(np.mean(np.median(np.abs(dv - np.median(dv, axis=0)), axis=0)
+                                              * 1.4826) ** 2))
+        return {"lin": float(np.sqrt(np.mean(var[:3]))), "ang": float(np.sqrt(np.mean(var[3:]))),
+                "drift": drift,
+                "pos": nz["pos"], "att": nz["att"], "dt": float(np.median(dt)),
+                "alpha": float(np.median(alpha))}
 
     def pose_at(self, stamps) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Interpolated odometry at ``stamps`` (s).

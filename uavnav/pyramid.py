@@ -5,7 +5,8 @@ The driver is written once; the per-level solver is plugged in. A solver is call
 where ``estimate`` is a (h, w) float32 map (here: inverse depth rho, 1/m) or None at the
 coarsest level when no initial guess is given. Between levels the estimate is resized
 bilinearly; inverse depth is a per-pixel scalar that does not scale with the image
-(unlike optical flow, no doubling is needed).
+(unlike optical flow, no doubling is needed). All resampling keeps ``cv2.pyrDown``'s
+pixel-centre convention (see :func:`scale_intrinsics`).
 """
 
 from __future__ import annotations
@@ -28,16 +29,13 @@ class Level:
 
 
 def scale_intrinsics(K: np.ndarray, factor: float) -> np.ndarray:
-    """Intrinsics of an image resampled by ``factor`` (0.5 = ``cv2.pyrDown``).
+    """Intrinsics of an image resampled by ``factor`` (0.5 per ``cv2.pyrDown``).
 
-    Pixel centres are at integer coordinates, so ``c' = (c + 0.5) * factor - 0.5``.
+    ``cv2.pyrDown`` centres output pixel i on input pixel 2i, so every image
+    coordinate, the principal point included, scales by ``factor``.
     """
     Ks = np.array(K, dtype=float)
-    Ks[0, 0] *= factor
-    Ks[1, 1] *= factor
-    Ks[0, 1] *= factor
-    Ks[0, 2] = (K[0, 2] + 0.5) * factor - 0.5
-    Ks[1, 2] = (K[1, 2] + 0.5) * factor - 0.5
+    Ks[:2, :] *= factor
     return Ks
 
 
@@ -50,9 +48,16 @@ def build_pyramid(image: np.ndarray, n_levels: int, min_size: int = 16) -> list[
 
 
 def resize_to(a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Bilinear resize of a (h, w) map to ``shape`` (rows, cols)."""
+    """Upsample a (h, w) map to the next finer level ``shape`` with ``cv2.pyrUp``.
+
+    ``pyrUp`` is the geometric inverse of ``pyrDown`` (same pixel-centre convention);
+    other size ratios fall back to a bilinear resize.
+    """
     if a.shape[:2] == tuple(shape):
         return a
+    h, w = a.shape[:2]
+    if 0 <= 2 * h - shape[0] <= 1 and 0 <= 2 * w - shape[1] <= 1:
+        return cv2.pyrUp(np.ascontiguousarray(a, np.float32), dstsize=(shape[1], shape[0]))
     return cv2.resize(a, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
@@ -94,9 +99,8 @@ def coarse_to_fine(pyr0: list[np.ndarray], pyr1: list[np.ndarray], K: np.ndarray
 
 def _downsample_nan(a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     ok = np.isfinite(a)
-    v = cv2.resize(np.where(ok, a, 0).astype(np.float32), (shape[1], shape[0]),
-                   interpolation=cv2.INTER_AREA)
-    w = cv2.resize(ok.astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
+    v = cv2.pyrDown(np.where(ok, a, 0).astype(np.float32), dstsize=(shape[1], shape[0]))
+    w = cv2.pyrDown(ok.astype(np.float32), dstsize=(shape[1], shape[0]))
     with np.errstate(invalid="ignore", divide="ignore"):
         out = v / w
     out[w < 0.5] = np.nan

@@ -4,10 +4,12 @@ One ray per pixel centre, cast from the camera's optical centre in the map frame
 (x, y metres in the CRS, z metres AMSL):
 
 * **terrain**: ray marching over the bilinear heightfield with a conservative step.
-  If the surface is L-Lipschitz (``|grad h| <= L``, :meth:`Heightfield.max_slope`)
-  and the ray is ``g`` metres above it, the height above ground along a unit ray
-  ``r`` cannot drop faster than ``L*|r_xy| - r_z`` per metre, so a step of
-  ``g / (L*|r_xy| - r_z)`` cannot cross the surface. The first sample found below
+  If the surface is L-Lipschitz (``|grad h| <= L``) and the ray is ``g`` metres above
+  it, the height above ground along a unit ray ``r`` cannot drop faster than
+  ``L*|r_xy| - r_z`` per metre, so a step of ``g / (L*|r_xy| - r_z)`` cannot cross the
+  surface; L and the highest terrain are bounded per tile (16 x 16 cells, with their
+  neighbours), and a ray above the local maximum jumps to where it could reach it.
+  The first sample found below
   the surface is refined by bisection between it and the last one above
   (sub-millimetre). A ray that climbs faster than ``L`` never hits.
 * **boxes** (yawed) and **vertical cylinders**: analytic slab and quadratic tests.
@@ -68,8 +70,15 @@ def _terrain_h(z, x0, y0, dx, dy, x, y):
 
 
 @nb.njit(cache=True)
-def _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, ox, oy, oz, rx, ry, rz, tlimit):
-    """Range (m) to the first terrain hit along the unit ray, or inf."""
+def _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, tile_lip, tile_max, tile,
+           ox, oy, oz, rx, ry, rz, tlimit):
+    """Range (m) to the first terrain hit along the unit ray, or inf.
+
+    ``tile_lip`` / ``tile_max`` hold, per tile of ``tile`` x ``tile`` cells, the slope bound
+    and the highest sample over the tile and its 8 neighbours: from any point of a tile a
+    horizontal move of ``tile`` cells stays inside that neighbourhood, so both bounds hold
+    along the whole step.
+    """
     t0 = 0.0
     t1 = tlimit
     if abs(rx) < 1e-12:
@@ -100,15 +109,39 @@ def _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, ox, oy, oz, rx,
         t1 = min(t1, (zmax - oz) / rz)
     if t0 > t1:
         return np.inf
+    hxy = np.sqrt(rx * rx + ry * ry)
+    if lip * hxy - rz <= 0.0:
+        return np.inf  # climbs faster than the steepest slope anywhere
+    ny, nx = z.shape
+    nty, ntx = tile_lip.shape
+    reach = tile * min(dx, dy)
+    smax = reach / hxy if hxy > 1e-9 else np.inf
     t = t0
     g = oz + t * rz - _terrain_h(z, x0, y0, dx, dy, ox + t * rx, oy + t * ry)
     if g <= 0.0:
         return t
-    denom = lip * np.sqrt(rx * rx + ry * ry) - rz
-    if denom <= 0.0:
-        return np.inf
     while True:
-        step = g / denom
+        px = ox + t * rx
+        py = oy + t * ry
+        pz = oz + t * rz
+        u = (px - x0) / dx
+        v = (y0 - py) / dy
+        tj = int(min(max(u, 0.0), nx - 1.0)) // tile
+        ti = int(min(max(v, 0.0), ny - 1.0)) // tile
+        if tj >= ntx:
+            tj = ntx - 1
+        if ti >= nty:
+            ti = nty - 1
+        lloc = tile_lip[ti, tj]
+        hloc = tile_max[ti, tj]
+        denom = lloc * hxy - rz
+        step = smax if denom <= 0.0 else g / denom
+        if pz > hloc:
+            s2 = smax if rz >= 0.0 else (pz - hloc) / (-rz)
+            if s2 > step:
+                step = s2
+        if step > smax:
+            step = smax
         ms = 0.01 + 5e-5 * t
         if step < ms:
             step = ms
@@ -134,6 +167,29 @@ def _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, ox, oy, oz, rx,
             return np.inf
         t = tn
         g = gn
+
+
+def tile_bounds(z: np.ndarray, dx: float, dy: float, tile: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-tile slope bound and max height, each over the tile and its 8 neighbours."""
+    from scipy.ndimage import maximum_filter
+
+    ny, nx = z.shape
+    nty, ntx = -(-(ny - 1) // tile) or 1, -(-(nx - 1) // tile) or 1
+    gx = np.abs(np.diff(z, axis=1)) / dx  # (ny, nx-1)
+    gy = np.abs(np.diff(z, axis=0)) / dy  # (ny-1, nx)
+    lip = np.zeros((nty, ntx))
+    hmax = np.zeros((nty, ntx))
+    for ti in range(nty):
+        i0, i1 = ti * tile, min((ti + 1) * tile + 1, ny)
+        for tj in range(ntx):
+            j0, j1 = tj * tile, min((tj + 1) * tile + 1, nx)
+            a = gx[i0:i1, j0:max(j1 - 1, j0 + 1)]
+            b = gy[i0:max(i1 - 1, i0 + 1), j0:j1]
+            lip[ti, tj] = np.hypot(a.max() if a.size else 0.0, b.max() if b.size else 0.0)
+            hmax[ti, tj] = z[i0:i1, j0:j1].max()
+    lip = maximum_filter(lip, size=3, mode="nearest") * 1.01 + 1e-6
+    hmax = maximum_filter(hmax, size=3, mode="nearest") + 0.01
+    return lip, hmax
 
 
 @nb.njit(cache=True, inline="always")
@@ -294,10 +350,10 @@ def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
         px = ox - cx
         py = oy - cy
         cc = px * px + py * py - r * r
-        if cc < 0.0:
-            continue  # optical centre inside the cylinder's footprint column
+        if cc < 0.0 and zb <= oz <= zt:
+            continue  # optical centre inside the cylinder
         a = rx * rx + ry * ry
-        if a > 1e-14:
+        if a > 1e-14 and cc >= 0.0:
             bq = 2.0 * (px * rx + py * ry)
             disc = bq * bq - 4.0 * a * cc
             if disc >= 0.0:
@@ -326,7 +382,8 @@ def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
 
 @nb.njit(cache=True)
 def _render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, zmax,
-                   xmin, xmax, ymin, ymax, boxes, cyls, sun, ambient, haze_range, max_range,
+                   xmin, xmax, ymin, ymax, tile_lip, tile_max, tile, boxes, cyls, sun, ambient, haze_range,
+                   max_range,
                    shade, out_img, out_depth, out_kind):
     ox, oy, oz = o[0], o[1], o[2]
     pix = 1.0 / fx  # pixel angle at the centre, radians
@@ -342,7 +399,8 @@ def _render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, 
             ry = R[1, 0] * c0 + R[1, 1] * c1 + R[1, 2] * c2
             rz = R[2, 0] * c0 + R[2, 1] * c1 + R[2, 2] * c2
             tob, kind, idx, mat, nxo, nyo, nzo = _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, max_range)
-            tter = _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, ox, oy, oz, rx, ry, rz, tob)
+            tter = _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, tile_lip, tile_max, tile,
+                          ox, oy, oz, rx, ry, rz, tob)
             if tter < tob:
                 t = tter
                 kind = TERRAIN
@@ -350,8 +408,10 @@ def _render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, 
                 py = oy + t * ry
                 e = 0.5 * dx
                 f = 0.5 * dy
-                gx = (_terrain_h(z, x0, y0, dx, dy, px + e, py) - _terrain_h(z, x0, y0, dx, dy, px - e, py)) / dx
-                gy = (_terrain_h(z, x0, y0, dx, dy, px, py + f) - _terrain_h(z, x0, y0, dx, dy, px, py - f)) / dy
+                gx = (_terrain_h(z, x0, y0, dx, dy, px + e, py)
+                      - _terrain_h(z, x0, y0, dx, dy, px - e, py)) / dx
+                gy = (_terrain_h(z, x0, y0, dx, dy, px, py + f)
+                      - _terrain_h(z, x0, y0, dx, dy, px, py - f)) / dy
                 nn = np.sqrt(gx * gx + gy * gy + 1.0)
                 nxo, nyo, nzo = -gx / nn, -gy / nn, 1.0 / nn
             else:
@@ -424,6 +484,8 @@ class Scene:
         # Conservative Lipschitz bound (+1 %) for the marching step.
         self.lip = 1.01 * hf.max_slope() + 1e-6
         self.zmax = float(self.z.max()) + 0.01
+        self.tile = 16
+        self.tile_lip, self.tile_max = tile_bounds(self.z, self.dx, self.dy, self.tile)
         self.bounds = (hf.west, hf.east, hf.south, hf.north)
         self.boxes = np.ascontiguousarray(world.box_array())
         self.cyls = np.ascontiguousarray(world.cylinder_array())
@@ -438,11 +500,13 @@ class Scene:
         b, c = self.boxes, self.cyls
         if len(b):
             rad = np.hypot(b[:, 2], b[:, 3]) + (b[:, 7] - b[:, 6])
-            d = (b[:, 0] - o[0]) * fwd[0] + (b[:, 1] - o[1]) * fwd[1] + (0.5 * (b[:, 6] + b[:, 7]) - o[2]) * fwd[2]
+            d = ((b[:, 0] - o[0]) * fwd[0] + (b[:, 1] - o[1]) * fwd[1]
+                 + (0.5 * (b[:, 6] + b[:, 7]) - o[2]) * fwd[2])
             b = b[d > -rad]
         if len(c):
             rad = c[:, 2] + (c[:, 4] - c[:, 3])
-            d = (c[:, 0] - o[0]) * fwd[0] + (c[:, 1] - o[1]) * fwd[1] + (0.5 * (c[:, 3] + c[:, 4]) - o[2]) * fwd[2]
+            d = ((c[:, 0] - o[0]) * fwd[0] + (c[:, 1] - o[1]) * fwd[1]
+                 + (0.5 * (c[:, 3] + c[:, 4]) - o[2]) * fwd[2])
             c = c[d > -rad]
         return np.ascontiguousarray(b), np.ascontiguousarray(c)
 
@@ -473,7 +537,8 @@ class Scene:
         boxes, cyls = self._cull(o, R[:, 2])
         xmin, xmax, ymin, ymax = self.bounds
         _render_kernel(R, o, camera.fx, camera.fy, camera.cx, camera.cy, w, h, self.z, self.x0, self.y0,
-                       self.dx, self.dy, self.lip, self.zmax, xmin, xmax, ymin, ymax, boxes, cyls,
+                       self.dx, self.dy, self.lip, self.zmax, xmin, xmax, ymin, ymax,
+                       self.tile_lip, self.tile_max, self.tile, boxes, cyls,
                        self.sun, self.ambient, self.haze_range, self.max_range, shade, img, depth, kind)
         if not shade:
             return RenderResult(None, None, depth, kind)

@@ -143,6 +143,9 @@ def _sigmoid(l):
 
 
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
+# footprint samples: the centre and four points at ±√3 σ_lateral (unscented points of a 2D Gaussian)
+DU = np.array([0.0, 1.0, -1.0, 0.0, 0.0])
+DV = np.array([0.0, 0.0, 0.0, 1.0, -1.0])
 
 
 @nb.njit(cache=True, inline="always")
@@ -156,6 +159,12 @@ def _sensor_model_scalar(s, sig, xi, r0):
     q2 = sig * sig + xi * xi
     q = math.sqrt(q2)
     return r0 * _ndtr(s / sig) + (1.0 - r0) * (xi / q) * math.exp(-(s * s) / (2.0 * q2)) * _ndtr(xi * s / (sig * q))
+
+
+@nb.njit(cache=True, inline="always")
+def _quad(c, x, y, z):
+    return (c[0, 0] * x * x + c[1, 1] * y * y + c[2, 2] * z * z
+            + 2.0 * (c[0, 1] * x * y + c[0, 2] * x * z + c[1, 2] * y * z))
 
 
 @nb.njit(cache=True, inline="always")
@@ -179,8 +188,9 @@ def _interval(a, b, lo, hi):
 
 @nb.njit(cache=True)
 def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north, zb, cell,
-                   Rt, t, K, depth, var, min_range, far, cell_var, pos_cov_cam, ang_var, const_var,
-                   sigma_max, rel_sigma_max, max_range, xi, pmin, pmax, lmin, lmax):
+                   Rt, t, K, depth, var, min_range, far, cell_var, pos_cov_cam, ang_cov_cam, const_var,
+                   sigma_max, rel_sigma_max, max_range, xi, pmin, pmax, lmin, lmax, n_samples, w_centre,
+                   lat_to_depth):
     """Update the cells of the block [k0:k1, i0:i1, j0:j1] in place; returns counts.
 
     Per cell: camera-frame centre, projection, depth lookup, σ, sensor model (5), law (4)
@@ -189,8 +199,9 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
     """
     h, w = depth.shape
     fx, sk, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    lpmin = math.log(pmin) - math.log1p(-pmin)
-    lpmax = math.log(pmax) - math.log1p(-pmax)
+    ang_trace = ang_cov_cam[0, 0] + ang_cov_cam[1, 1] + ang_cov_cam[2, 2]
+    pos_trace = pos_cov_cam[0, 0] + pos_cov_cam[1, 1] + pos_cov_cam[2, 2]
+    use_pose = ang_trace > 0.0 or pos_trace > 0.0
     n_view = 0
     n_meas = 0
     n_changed = 0
@@ -228,38 +239,73 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                 if ui < 0 or ui >= w or vi < 0 or vi >= h:
                     continue
                 n_view += 1
-                d = depth[vi, ui]
-                dv = var[vi, ui]
-                if not (d > 0.0) or not math.isfinite(dv):
-                    continue
-                s2 = dv + cell_var + const_var
-                if ang_var > 0.0 or pos_cov_cam[0, 0] > 0.0 or pos_cov_cam[1, 1] > 0.0 or pos_cov_cam[2, 2] > 0.0:
+                # variance of s along the ray (cell extent + position error on the ray) and of
+                # the lateral position of the cell centre (cell extent + pose error across it)
+                var_al = cell_var + const_var
+                var_lat = cell_var
+                if use_pose:
                     r2 = xc * xc + yc * yc + zc * zc
-                    qf = (pos_cov_cam[0, 0] * xc * xc + pos_cov_cam[1, 1] * yc * yc + pos_cov_cam[2, 2] * zc * zc
-                          + 2.0 * (pos_cov_cam[0, 1] * xc * yc + pos_cov_cam[0, 2] * xc * zc
-                                   + pos_cov_cam[1, 2] * yc * zc))
-                    s2 += qf / r2 + ang_var * r2
-                sig = math.sqrt(s2)
-                dfin = d if math.isfinite(d) else max_range
-                if sig > sigma_max or sig > rel_sigma_max * dfin + cell:
-                    continue
-                n_meas += 1
-                s = zc - d
-                q = math.sqrt(s2 + xi2)
-                if s > 6.0 * q:
-                    continue  # hidden deep behind the surface: p = R0, no change, not observed
-                lc0 = l0[k, i, j]
-                if s < -8.0 * sig and s < -8.0 * q:
-                    lp = lpmin
+                    qp = _quad(pos_cov_cam, xc, yc, zc) / r2
+                    var_al += qp
+                    var_lat += 0.5 * (pos_trace - qp) + 0.5 * (ang_trace * r2 - _quad(ang_cov_cam, xc, yc, zc))
+                if n_samples == 1:
+                    var_al += var_lat * lat_to_depth  # the paper's centre sample only
+                    a_px = 0.0
                 else:
-                    p = _sensor_model_scalar(s, sig, xi, prior[k, i, j])
-                    if p < pmin:
-                        p = pmin
-                    elif p > pmax:
-                        p = pmax
-                    lp = math.log(p) - math.log1p(-p)
+                    a_px = math.sqrt(3.0 * var_lat) * fx * iz
+                uc = (fx * xc + sk * yc) * iz + cx
+                vc = fy * yc * iz + cy
+                r0 = prior[k, i, j]
+                psum = 0.0
+                wsum = 0.0
+                s_min = math.inf
+                n_used = 0
+                n_hidden = 0
+                for q in range(n_samples):
+                    if q == 0:
+                        uq, vq, wq = ui, vi, w_centre
+                    else:
+                        uq = int(math.floor(uc + a_px * DU[q] + 0.5))
+                        vq = int(math.floor(vc + a_px * DV[q] + 0.5))
+                        wq = (1.0 - w_centre) / (n_samples - 1)
+                        if uq < 0 or uq >= w or vq < 0 or vq >= h:
+                            continue
+                    d = depth[vq, uq]
+                    dv = var[vq, uq]
+                    if not (d > 0.0) or not math.isfinite(dv):
+                        continue
+                    s2 = dv + var_al
+                    sig = math.sqrt(s2)
+                    dfin = d if math.isfinite(d) else max_range
+                    if sig > sigma_max or sig > rel_sigma_max * dfin + cell:
+                        continue
+                    s = zc - d
+                    qq = math.sqrt(s2 + xi2)
+                    if s - 3.0 * qq < s_min:
+                        s_min = s - 3.0 * qq
+                    n_used += 1
+                    if s > 6.0 * qq:
+                        p = r0  # hidden deep behind the surface
+                        n_hidden += 1
+                    elif s < -8.0 * qq:
+                        p = 0.0  # far in front of it
+                    else:
+                        p = _sensor_model_scalar(s, sig, xi, r0)
+                    psum += wq * p
+                    wsum += wq
+                if wsum < 0.5:
+                    continue  # not enough usable depth around the projection
+                n_meas += 1
+                if n_hidden == n_used:
+                    continue  # every sample hidden: no information
+                p = psum / wsum
+                if p < pmin:
+                    p = pmin
+                elif p > pmax:
+                    p = pmax
+                lc0 = l0[k, i, j]
                 lold = logodds[k, i, j]
-                lnew = lold + lp - lc0
+                lnew = lold + math.log(p) - math.log1p(-p) - lc0
                 lo_c = lmin if lmin < lc0 else lc0
                 hi_c = lmax if lmax > lc0 else lc0
                 if lnew < lo_c:
@@ -269,7 +315,7 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                 logodds[k, i, j] = lnew
                 if abs(lnew - lold) > 1e-3:
                     n_changed += 1
-                if s < 3.0 * q and obs[k, i, j] < 65535:
+                if s_min < 0.0 and obs[k, i, j] < 65535:
                     obs[k, i, j] += 1
     return n_view, n_meas, n_changed
 
@@ -518,10 +564,12 @@ class RiskMap:
                  p_clamp: tuple[float, float] = (0.02, 0.98),
                  r_clamp: tuple[float, float] = (0.1192, 0.971),
                  max_range: float = 150.0, min_range: float = 0.5,
-                 sigma_max: float = 4.0, rel_sigma_max: float = 0.15, engine: str = "numba"):
+                 sigma_max: float = 4.0, rel_sigma_max: float = 0.15, footprint: bool = True,
+                 engine: str = "numba"):
         if engine not in ("numba", "numpy"):
             raise ValueError(f"engine must be 'numba' or 'numpy', got {engine!r}")
         self.engine = engine
+        self.footprint = bool(footprint)
         self.spec = spec
         prior = np.asarray(prior, dtype=np.float32)
         if prior.ndim == 0:
@@ -617,9 +665,11 @@ class RiskMap:
         pose_sigma : float, (3, 3) or (6, 6) array
             Camera pose uncertainty: a standard deviation (m) along every ray, or a
             position covariance (m², map axes), or a pose covariance
-            [x, y, z, roll, pitch, yaw] (m², rad²). The position part is projected on
-            each cell's ray; the attitude part adds (range·σ_angle)² (the lateral shift
-            of the ray, taken as a depth error on a surface at 45°).
+            [x, y, z, roll, pitch, yaw] (m², rad²; the attitude errors taken as small
+            rotations about the map axes). The position part is projected on each
+            cell's ray; the attitude part adds the variance of the ray's lateral shift
+            at the cell, range²·(tr Σ_θ − uᵀΣ_θu), as a depth error (a surface at 45°
+            to the ray).
 
         Returns
         -------
@@ -652,25 +702,26 @@ class RiskMap:
         return self._update_numpy(block, depth, var, K, T, far, pose_sigma)
 
     def _pose_terms(self, pose_sigma, R):
-        """(constant variance, position covariance in the camera frame, attitude variance)."""
+        """(constant variance m², position covariance, attitude covariance), both in camera axes."""
         ps = np.asarray(pose_sigma, dtype=float)
+        zero = np.zeros((3, 3))
         if ps.ndim == 0:
-            return float(ps) ** 2, np.zeros((3, 3)), 0.0
+            return float(ps) ** 2, zero, zero
         if ps.shape == (6, 6):
-            pos = ps[:3, :3]
-            ang_var = float(np.trace(ps[3:, 3:])) / 3.0
+            pos, ang = ps[:3, :3], ps[3:, 3:]
         elif ps.shape == (3, 3):
-            pos, ang_var = ps, 0.0
+            pos, ang = ps, zero
         else:
             raise InputError(f"pose_sigma must be a scalar, 3x3 or 6x6, got shape {ps.shape}")
         pos = np.where(np.isfinite(pos), pos, 0.0)
-        ang_var = ang_var if math.isfinite(ang_var) and ang_var > 0 else 0.0
-        return 0.0, R.T @ pos @ R, ang_var
+        ang = np.where(np.isfinite(ang), ang, 0.0)
+        # small attitude errors (roll, pitch, yaw ~ rotations about the map axes) -> camera axes
+        return 0.0, R.T @ pos @ R, R.T @ ang @ R
 
     def _update_numba(self, block, depth, var, K, T, far, pose_sigma) -> UpdateStats:
         ks, is_, js = block
         R = T[:3, :3]
-        const_var, cov_cam, ang_var = self._pose_terms(pose_sigma, R)
+        const_var, cov_cam, ang_cam = self._pose_terms(pose_sigma, R)
         lmin, lmax = (float(x) for x in logit(np.array(self.r_clamp)))
         sp = self.spec
         n_view, n_meas, changed = _update_kernel(
@@ -678,9 +729,11 @@ class RiskMap:
             ks.start, ks.stop, is_.start, is_.stop, js.start, js.stop,
             sp.west, sp.north, sp.z_bottom, sp.cell, np.ascontiguousarray(R.T), T[:3, 3].copy(), K,
             np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(var, dtype=np.float32),
-            self.min_range, float(far), sp.cell ** 2 / 12.0, np.ascontiguousarray(cov_cam), ang_var, const_var,
+            self.min_range, float(far), sp.cell ** 2 / 12.0, np.ascontiguousarray(cov_cam),
+            np.ascontiguousarray(ang_cam), const_var,
             self.sigma_max, self.rel_sigma_max, self.max_range, self.xi,
-            self.p_clamp[0], self.p_clamp[1], lmin, lmax)
+            self.p_clamp[0], self.p_clamp[1], lmin, lmax, 5 if self.footprint else 1,
+            1.0 / 3.0 if self.footprint else 1.0, 1.0)
         self.cell_updates += changed
         return UpdateStats(block, int(n_view), int(n_meas), int(changed))
 
@@ -754,14 +807,18 @@ class RiskMap:
         return UpdateStats(block, n_view, n_meas, changed)
 
     def _pose_variance(self, pose_sigma, R, xs, ys, zs):
-        const_var, c, ang_var = self._pose_terms(pose_sigma, R.astype(float))
-        if not (ang_var > 0 or np.any(np.diag(c) > 0)):
+        const_var, c, a = self._pose_terms(pose_sigma, R.astype(float))
+        if not (np.trace(c) > 0 or np.trace(a) > 0):
             return np.float32(const_var)
-        c = c.astype(np.float32)
+
+        def quad(m):
+            m = m.astype(np.float32)
+            return (m[0, 0] * xs * xs + m[1, 1] * ys * ys + m[2, 2] * zs * zs
+                    + 2 * (m[0, 1] * xs * ys + m[0, 2] * xs * zs + m[1, 2] * ys * zs))
+
         rng2 = xs * xs + ys * ys + zs * zs
-        q = (c[0, 0] * xs * xs + c[1, 1] * ys * ys + c[2, 2] * zs * zs
-             + 2 * (c[0, 1] * xs * ys + c[0, 2] * xs * zs + c[1, 2] * ys * zs)) / rng2
-        return (q + np.float32(ang_var) * rng2 + np.float32(const_var)).astype(np.float32)
+        lateral = np.float32(np.trace(a)) * rng2 - quad(a)
+        return (quad(c) / rng2 + lateral + np.float32(const_var)).astype(np.float32)
 
     # -- summary -------------------------------------------------------------------------
 

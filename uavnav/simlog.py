@@ -365,7 +365,8 @@ def write_protobuf_log(path, inp: LogInputs, compressed: str | None = None, meta
                 P = np.hstack([K, np.zeros((3, 1))])
                 msg = CameraCalibration(timestamp=ts, frame_id=FRAME_CAMERA, width=cam.width,
                                         height=cam.height, distortion_model="plumb_bob", D=[0.0] * 5,
-                                        K=[float(x) for x in K.ravel()], R=[float(x) for x in np.eye(3).ravel()],
+                                        K=[float(x) for x in K.ravel()],
+                                        R=[float(x) for x in np.eye(3).ravel()],
                                         P=[float(x) for x in P.ravel()])
                 w.write_message(TOPIC_PB_CALIB, msg, log_time=ns, publish_time=ns)
             elif kind == "fix":

@@ -69,11 +69,13 @@ class TerrainModel:
     """
 
     def __init__(self, dem: Dem, level: int, tile: int = 512, strip_cells: int = 2_000_000,
-                 rough_level: int = 2):
+                 rough_level: int | None = None):
         self.dem = dem
         self.L = int(level)
         # Roughness scale R >= L: |f - P_R f| keeps the term alive when planning at full resolution.
-        self.R = max(self.L, int(rough_level))
+        self.R = max(self.L, 2) if rough_level is None else int(rough_level)
+        if self.R < self.L:
+            raise InputError(f"roughness level {self.R} must be >= the planning level {self.L}")
         b = 2**self.R
         self.tile = max(b, -(-tile // b) * b)
         self.halo = wv.halo(self.R)
@@ -86,17 +88,14 @@ class TerrainModel:
         b = 2**j
         return -(-self.dem.height // b), -(-self.dem.width // b)
 
-    def _model(self, z: np.ndarray, levels: list[int]) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-        """(valid, {j: P_j f}) and the error field for a window with its halo."""
+    def _model(self, z: np.ndarray, levels: list[int]):
+        """(filled heights, valid, {j: P_j f} for L, R and ``levels``) of a window with its halo."""
         zf, valid = wv.fill_nodata(z)
         coeffs = wv.approximations(zf, self.R)
-        pl = wv.project(coeffs, self.L)
-        err = zf - (pl if self.R == self.L else wv.project(coeffs, self.R))
-        proj = {self.L: pl}
-        for j in levels:
-            if j not in proj:
-                proj[j] = zf if j == 0 else wv.project(coeffs, j)
-        return valid, proj, err
+        proj = {}
+        for j in {self.L, self.R, *levels}:
+            proj[j] = zf if j == 0 else wv.project(coeffs, j)
+        return zf, valid, proj
 
     def coarse(self, progress=None) -> LevelGrid:
         """Level-L grid by strips of full-resolution rows (also sets ``z_min``/``z_max``)."""
@@ -114,18 +113,15 @@ class TerrainModel:
             r1 = min(r0 + rows, h)
             a0 = max(r0 - self.halo, 0)
             win = self.dem.read(a0, r1 + self.halo, 0, w)
-            v, proj, err = self._model(win, [])
+            zf, v, proj = self._model(win, [])
             s = slice(r0 - a0, r0 - a0 + (r1 - r0))
-            vi, pi, ei = v[s], proj[self.L][s], err[s]
-            if vi.any():
-                zmin = min(zmin, float(np.nanmin(win[s])))
-                zmax = max(zmax, float(np.nanmax(win[s])))
-                e2 += float(np.sum(np.square(ei[vi], dtype=np.float64)))
-                ne += int(vi.sum())
             q0, q1 = r0 // b, -(-r1 // b)
-            z[q0:q1] = wv.block_reduce(pi, b, "mean", vi)
-            rough[q0:q1] = wv.block_reduce(ei, b, "rms", vi)
-            valid[q0:q1] = wv.block_reduce(vi, b, "all")
+            zb, rb, vb, se, n, fmin, fmax = wv.block_stats(zf[s], proj[self.L][s], proj[self.R][s], v[s], b)
+            del win, zf, v, proj
+            z[q0:q1], rough[q0:q1], valid[q0:q1] = zb, rb, vb
+            e2, ne = e2 + se, ne + n
+            if n:
+                zmin, zmax = min(zmin, float(fmin)), max(zmax, float(fmax))
             if progress is not None:
                 progress(r1 - r0)
         if not np.isfinite(zmin):
@@ -147,18 +143,23 @@ class TerrainModel:
         a0, b0 = max(r0 - hal, 0), max(c0 - hal, 0)
         win = self.dem.read(a0, r1 + hal, b0, c1 + hal)
         levels = list(range(self.L))
-        v, proj, err = self._model(win, levels)
+        zf, v, proj = self._model(win, levels)
         si, sj = slice(r0 - a0, r1 - a0), slice(c0 - b0, c1 - b0)
-        vi, ei = v[si, sj], err[si, sj]
+        vi, fi, pr = v[si, sj], zf[si, sj], proj[self.R][si, sj]
         out = {}
         for j in levels:
-            b = 2**j
-            pj = proj[j][si, sj]
-            out[j] = (wv.block_reduce(pj, b, "mean", vi).astype(np.float32),
-                      wv.block_reduce(ei, b, "rms", vi).astype(np.float32),
-                      wv.block_reduce(vi, b, "all"))
+            out[j] = wv.block_stats(fi, proj[j][si, sj], pr, vi, 2**j)[:3]
         self._tiles[key] = out
         return out
+
+    def release(self, j: int | None = None) -> None:
+        """Forget the cached tile data of level ``j`` (all levels if None): the refinement
+        only goes finer, so a finished level is never read again."""
+        if j is None:
+            self._tiles.clear()
+            return
+        for t in self._tiles.values():
+            t.pop(j, None)
 
     def cells(self, j: int, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, ...]:
         """(z, rough, valid) of level-j cells (rows, cols) with j < L, read through tiles."""
@@ -309,6 +310,9 @@ def refine(model: TerrainModel, objective: WeightedSum, coarse: LevelResult, sta
         cur = LevelResult(j, graph.rows[res.nodes], graph.cols[res.nodes], res.cost, graph.size,
                           res.expanded, lifted)
         out.append(cur)
+        del graph, w, fields
+        if j > refine_to:
+            model.release(j)
     return out
 
 
@@ -378,7 +382,7 @@ def leg_terrain(model: TerrainModel, a_xy, b_xy) -> tuple[np.ndarray, np.ndarray
 def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int | None = None,
                algorithm: str = "astar", refine_to: int = 0, corridor: int = 3, agl: float = 60.0,
                climb_weight: float = 1.0, simplify: float | None = None, max_spacing: float = 500.0,
-               tile: int = 512, progress=None) -> Plan:
+               tile: int = 512, rough_level: int | None = None, progress=None) -> Plan:
     """Plan a route from ``start_xy`` to ``goal_xy`` (planning-CRS metres) over ``dem``.
 
     Parameters
@@ -399,6 +403,8 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
         RDP tolerance in metres (default: one DEM cell diagonal).
     max_spacing : float
         Longest leg between waypoints (metres).
+    rough_level : int, optional
+        Level R of the roughness field |f - P_R f| (default max(level, 2)).
 
     Raises
     ------
@@ -414,8 +420,14 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     lmax = max(0, int(math.floor(math.log2(max(min(h, w), 1)))) - 1)
     if not 0 <= L <= max(lmax, 0):
         raise InputError(f"--level {L} is out of range 0..{lmax} for a {w}x{h} raster")
-    if not 0 <= refine_to <= L:
-        refine_to = min(max(refine_to, 0), L)
+    for name, v in (("--refine-to", refine_to), ("--corridor", corridor)):
+        if v < 0:
+            raise InputError(f"{name} must be >= 0, got {v}")
+    if not max_spacing > 0:
+        raise InputError(f"--max-spacing must be > 0 metres, got {max_spacing}")
+    if simplify is not None and not simplify >= 0:
+        raise InputError(f"--simplify must be >= 0 metres, got {simplify}")
+    refine_to = min(refine_to, L)  # refining "to" a level coarser than L means no refinement
     # endpoints: DEM cells
     ends = []
     for name, (x, y) in (("start", start_xy), ("goal", goal_xy)):
@@ -424,7 +436,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
         if not (0 <= r < h and 0 <= c < w):
             raise InputError(f"{name} ({x:.1f}, {y:.1f}) is outside the DEM ({dem.crs.to_string()})")
         ends.append((r, c))
-    model = TerrainModel(dem, L, tile=tile)
+    model = TerrainModel(dem, L, tile=tile, rough_level=max(L, 2) if rough_level is None else rough_level)
     for name, (r, c) in zip(("start", "goal"), ends, strict=True):
         if not np.isfinite(model.heights(np.array([r]), np.array([c]))[0]):
             raise InputError(f"{name} lies on a nodata cell of the DEM (row {r}, col {c})")
@@ -439,17 +451,22 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     s_rc, g_rc = (ends[0][0] // b, ends[0][1] // b), (ends[1][0] // b, ends[1][1] // b)
     valid = vz.copy()
     valid[s_rc] = valid[g_rc] = True
-    graph = dense_graph(valid)
-    gi = graph.index(graph.rows, graph.cols)
-    fields = _fields(np.nan_to_num(coarse.z[graph.rows, graph.cols])[gi],
-                     coarse.rough[graph.rows, graph.cols][gi], dem.dx * b, dem.dy * b)
+    graph = dense_graph(valid)  # nodes in row-major order of the valid cells
+    fields = _fields(np.nan_to_num(coarse.z[graph.rows, graph.cols]), coarse.rough[graph.rows, graph.cols],
+                     dem.dx * b, dem.dy * b)
     s = int(graph.index([s_rc[0]], [s_rc[1]])[0])
     g = int(graph.index([g_rc[0]], [g_rc[1]])[0])
     res, _ = _search_level(graph, fields, objective, s, g, algorithm)
     cres = LevelResult(L, graph.rows[res.nodes], graph.cols[res.nodes], res.cost, graph.size, res.expanded)
+    del graph, fields, valid
     t_search = time.perf_counter()
     levels = refine(model, objective, cres, ends[0], ends[1], refine_to, corridor, algorithm, dem.dx, dem.dy)
     fin = levels[-1]
+    if fin.level < L:
+        zf, rf, _ = model.cells(fin.level, fin.rows, fin.cols)
+    else:
+        zf, rf = coarse.z[fin.rows, fin.cols], coarse.rough[fin.rows, fin.cols]
+    model.release()
     t_refine = time.perf_counter()
 
     def centres(lr: LevelResult) -> np.ndarray:
@@ -488,10 +505,6 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
                    "leg_max_terrain_m": None, "min_clearance_m": None})
     # path statistics on the finest level's model
     bb = 2**fin.level
-    if fin.level < L:
-        zf, rf, _ = model.cells(fin.level, fin.rows, fin.cols)
-    else:
-        zf, rf = coarse.z[fin.rows, fin.cols], coarse.rough[fin.rows, fin.cols]
     seg = np.hypot(np.diff(fin.rows) * dem.dy * bb, np.diff(fin.cols) * dem.dx * bb)
     dz = np.diff(np.asarray(zf, float))
     stats = {

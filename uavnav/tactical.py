@@ -313,24 +313,51 @@ def _eval_det(s, J, node, rate, offs, lens, alpha):
 
 @numba.njit(cache=True, inline="always")
 def _eval_slip(s, J, node, rate, offs, lens, alpha, p, crash, slip_tab, slip_cnt, out):
+    """Expected cost of each commanded move with slip; returns (best, argmin move).
+
+    The slip outcomes of move m are the cells of the 3x3x3 block around s adjacent to m's
+    target, except s and the target: their sum is a box sum, computed separably (3 x 27 adds)
+    instead of move by move. ``out`` is scratch of >= 108 floats.
+    """
     rs = 0.5 * rate[s]
+    # out[0:27]: outcome value of landing on block cell f = 9(dk+1) + 3(di+1) + (dj+1); centre 0
     for v in range(26):
         t = s + offs[v]
         nt = node[t]
+        f = v if v < 13 else v + 1
         if nt == np.inf:
-            out[v] = crash
+            out[f] = crash
         else:
-            out[v] = nt + lens[v] * (rs + 0.5 * rate[t]) + alpha * J[t]
+            out[f] = nt + lens[v] * (rs + 0.5 * rate[t]) + alpha * J[t]
+    out[13] = 0.0
+    # box sums along j, then i, then k; range r = 0: {-1, 0}, 1: {-1, 0, 1}, 2: {0, 1}
+    for x in range(9):
+        o = 27 + 3 * x
+        a0, a1, a2 = out[3 * x], out[3 * x + 1], out[3 * x + 2]
+        out[o] = a0 + a1
+        out[o + 2] = a1 + a2
+        out[o + 1] = out[o] + a2
+    for k in range(3):
+        for r in range(3):
+            a0 = out[27 + 9 * k + r]
+            a1 = out[27 + 9 * k + 3 + r]
+            a2 = out[27 + 9 * k + 6 + r]
+            o = 54 + 9 * k + r
+            out[o] = a0 + a1
+            out[o + 6] = a1 + a2
+            out[o + 3] = out[o] + a2
+    for q in range(9):
+        a0, a1, a2 = out[54 + q], out[63 + q], out[72 + q]
+        out[81 + q] = a0 + a1
+        out[99 + q] = a1 + a2
+        out[90 + q] = out[81 + q] + a2
     best = np.inf
     bm = -1
     for m in range(26):
         if node[s + offs[m]] == np.inf:
             continue
-        acc = 0.0
-        c = slip_cnt[m]
-        for n in range(c):
-            acc += out[slip_tab[m, n]]
-        q = (1.0 - p) * out[m] + p * acc / c
+        f = m if m < 13 else m + 1
+        q = (1.0 - p) * out[f] + p * (out[81 + f] - out[f]) / slip_cnt[m]
         if q < best:
             best = q
             bm = m
@@ -348,7 +375,7 @@ def _sweeps(J, pol, dirty, acc, node, rate, offs, lens, alpha, tol, goal, shape,
     for s in range(J.size):
         if dirty[s]:
             n_dirty += 1
-    out = np.empty(26)
+    out = np.empty(108)
     sweeps = 0
     updates = 0
     order = first_order
@@ -405,22 +432,24 @@ def _sweeps(J, pol, dirty, acc, node, rate, offs, lens, alpha, tol, goal, shape,
 
 
 @numba.njit(cache=True)
-def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape, max_sweeps, first_order):
+def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape, max_sweeps, first_order,
+                 scan):
     """Deterministic Gauss-Seidel sweeps in push form: an active cell relaxes its 26 predecessors.
 
     Forbidden cells (and the padding) hold J = -inf so no relaxation can touch them. Each sweep
     only visits the bounding box of the cells activated by the previous one (a local repair
-    stays local). Returns (sweeps, updates, n_active).
+    stays local). Active cells must lie in ``scan`` = (k0, k1, i0, i1, j0, j1), padded indices,
+    inclusive. Returns (sweeps, updates, n_active).
     """
     nzp, nyp, nxp = shape[0], shape[1], shape[2]
     sx = nxp
     syx = nyp * nxp
     n_active = 0
     k0, k1, i0, i1, j0, j1 = nzp, -1, nyp, -1, nxp, -1
-    for k in range(1, nzp - 1):
-        for i in range(1, nyp - 1):
+    for k in range(max(scan[0], 1), min(scan[1], nzp - 2) + 1):
+        for i in range(max(scan[2], 1), min(scan[3], nyp - 2) + 1):
             base = k * syx + i * sx
-            for j in range(1, nxp - 1):
+            for j in range(max(scan[4], 1), min(scan[5], nxp - 2) + 1):
                 if active[base + j]:
                     n_active += 1
                     k0, k1 = min(k0, k), max(k1, k)
@@ -434,37 +463,52 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
         fi = (order & 2) == 0
         fj = (order & 1) == 0
         nk0, nk1, ni0, ni1, nj0, nj1 = nzp, -1, nyp, -1, nxp, -1
-        for kk in range(k0, k1 + 1):
-            k = kk if fk else k0 + k1 - kk
-            for ii in range(i0, i1 + 1):
-                i = ii if fi else i0 + i1 - ii
+        # The visited box grows in the sweep direction as cells ahead are activated, so a
+        # front crosses the grid in one sweep; cells activated behind wait for the next one.
+        k = k0 if fk else k1
+        while k0 <= k <= k1:
+            i = i0 if fi else i1
+            while i0 <= i <= i1:
                 base = k * syx + i * sx
-                for jj in range(j0, j1 + 1):
-                    j = jj if fj else j0 + j1 - jj
+                j = j0 if fj else j1
+                while j0 <= j <= j1:
                     s = base + j
-                    if active[s] == 0:
-                        continue
-                    active[s] = 0
-                    n_active -= 1
-                    js = J[s]
-                    if not (js < np.inf and js > -np.inf):
-                        continue
-                    b = node[s] + alpha * js
-                    rs = rate[s]
-                    for m in range(26):
-                        t = s + offs[m]
-                        cand = b + hlens[m] * (rs + rate[t])
-                        if cand < J[t] and t != goal:
-                            J[t] = cand
-                            pol[t] = 25 - m
-                            updates += 1
-                            if active[t] == 0:
-                                active[t] = 1
-                                n_active += 1
-                                tk, ti, tj = k + mv[m, 0], i + mv[m, 1], j + mv[m, 2]
-                                nk0, nk1 = min(nk0, tk), max(nk1, tk)
-                                ni0, ni1 = min(ni0, ti), max(ni1, ti)
-                                nj0, nj1 = min(nj0, tj), max(nj1, tj)
+                    if active[s] != 0:
+                        active[s] = 0
+                        n_active -= 1
+                        js = J[s]
+                        if js < np.inf and js > -np.inf:
+                            b = node[s] + alpha * js
+                            rs = rate[s]
+                            for m in range(26):
+                                t = s + offs[m]
+                                cand = b + hlens[m] * (rs + rate[t])
+                                if cand < J[t] and t != goal:
+                                    J[t] = cand
+                                    pol[t] = 25 - m
+                                    updates += 1
+                                    if active[t] == 0:
+                                        active[t] = 1
+                                        n_active += 1
+                                        tk, ti, tj = k + mv[m, 0], i + mv[m, 1], j + mv[m, 2]
+                                        nk0, nk1 = min(nk0, tk), max(nk1, tk)
+                                        ni0, ni1 = min(ni0, ti), max(ni1, ti)
+                                        nj0, nj1 = min(nj0, tj), max(nj1, tj)
+                                        if fk:
+                                            k1 = max(k1, tk)
+                                        else:
+                                            k0 = min(k0, tk)
+                                        if fi:
+                                            i1 = max(i1, ti)
+                                        else:
+                                            i0 = min(i0, ti)
+                                        if fj:
+                                            j1 = max(j1, tj)
+                                        else:
+                                            j0 = min(j0, tj)
+                    j = j + 1 if fj else j - 1
+                i = i + 1 if fi else i - 1
+            k = k + 1 if fk else k - 1
         k0, k1, i0, i1, j0, j1 = nk0, nk1, ni0, ni1, nj0, nj1
         sweeps += 1
         order = (order + 1) & 7
@@ -473,7 +517,7 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
 
 @numba.njit(cache=True)
 def _residual(J, node, rate, offs, lens, alpha, goal, stochastic, p, crash, slip_tab, slip_cnt):
-    out = np.empty(26)
+    out = np.empty(108)
     worst = 0.0
     for s in range(J.size):
         if s == goal or node[s] == np.inf:
@@ -494,12 +538,16 @@ def _residual(J, node, rate, offs, lens, alpha, goal, stochastic, p, crash, slip
 
 
 @numba.njit(cache=True)
-def _invalidate(seeds, pol, offs, J, reset, active, node):
+def _invalidate(seeds, pol, offs, J, reset, active, node, shape):
     """Reset the cells whose stored greedy chain runs through a seed (a cell whose cost rose).
 
     Breadth-first over the reversed policy tree: t depends on s when t's move leads to s.
-    Sets J = +inf and policy = -1 on them, flags them in ``reset``; returns their number.
+    Sets J = +inf and policy = -1 on them, flags them in ``reset``, activates them and their
+    neighbours; returns (their number, padded bounding box (k0, k1, i0, i1, j0, j1) of those).
     """
+    syx = shape[1] * shape[2]
+    sx = shape[2]
+    bb = np.array([shape[0], -1, shape[1], -1, shape[2], -1], np.int64)
     queue = np.empty(J.size, np.int64)
     tail = 0
     for s in seeds:
@@ -519,6 +567,12 @@ def _invalidate(seeds, pol, offs, J, reset, active, node):
                 tail += 1
     for q in range(tail):
         s = queue[q]
+        k = s // syx
+        i = (s - k * syx) // sx
+        j = s - k * syx - i * sx
+        bb[0], bb[1] = min(bb[0], k - 1), max(bb[1], k + 1)
+        bb[2], bb[3] = min(bb[2], i - 1), max(bb[3], i + 1)
+        bb[4], bb[5] = min(bb[4], j - 1), max(bb[5], j + 1)
         if node[s] != np.inf:
             J[s] = np.inf
             pol[s] = -1
@@ -527,16 +581,19 @@ def _invalidate(seeds, pol, offs, J, reset, active, node):
             t = s + offs[m]
             if node[t] != np.inf:
                 active[t] = 1
-    return tail
+    return tail, bb
 
 
 @numba.njit(cache=True)
-def _diff(node, rate, onode, orate, offs, active, J, pol, stochastic, crash):
-    """Compare new and old cost fields; mark changed cells and their neighbours active.
+def _diff(node, rate, onode, orate, offs, Jold, polold, stochastic, crash):
+    """Copy the old field and policy; mark changed cells and their neighbours active.
 
-    Returns (seeds = flat indices of cells whose cost rose, number of changed cells).
+    Returns (J, policy, active, seeds = flat indices of cells whose cost rose, number changed).
     """
     n = node.size
+    J = Jold.copy()
+    pol = polold.copy()
+    active = np.zeros(n, np.uint8)
     seeds = np.empty(n, np.int64)
     ns = 0
     changed = 0
@@ -565,23 +622,94 @@ def _diff(node, rate, onode, orate, offs, active, J, pol, stochastic, crash):
             t = s + offs[m]
             if node[t] != np.inf:
                 active[t] = 1
-    return seeds[:ns], changed
+    return J, pol, active, seeds[:ns], changed
 
 
 @numba.njit(cache=True)
-def _min_free(node, rate):
+def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, crash, box):
+    """:func:`_diff` without copies: write the new (nz, ny, nx) fields into the old padded ones.
+
+    Only the cells inside ``box`` = (k0, k1, i0, i1, j0, j1) (half-open) are compared.
+    Returns (seeds, number changed, min free node, min free rate, any bad value).
+    """
+    nz, ny, nx = node.shape
+    nyp, nxp = ny + 2, nx + 2
+    seeds = np.empty(1024, np.int64)
+    ns = 0
+    changed = 0
     mn = np.inf
     mr = np.inf
     bad = False
-    for s in range(node.size):
-        if np.isnan(node[s]) or node[s] == -np.inf or np.isnan(rate[s]) or rate[s] < 0:
-            bad = True
-        elif node[s] != np.inf:
-            if node[s] < mn:
-                mn = node[s]
-            if rate[s] < mr:
-                mr = rate[s]
-    return mn, mr, bad
+    for k in range(box[0], box[1]):
+        for i in range(box[2], box[3]):
+            base = ((k + 1) * nyp + i + 1) * nxp + 1
+            for j in range(box[4], box[5]):
+                a = node[k, i, j]
+                ra = rate[k, i, j]
+                if np.isnan(a) or a == -np.inf or np.isnan(ra) or ra < 0:
+                    bad = True
+                elif a != np.inf:
+                    mn = min(mn, a)
+                    mr = min(mr, ra)
+                s = base + j
+                b = node_p[s]
+                rb = rate_p[s]
+                inc = a > b or ra > rb
+                if not (inc or a < b or ra < rb):
+                    continue
+                changed += 1
+                node_p[s] = a
+                rate_p[s] = ra
+                if inc:
+                    if ns == seeds.size:
+                        grown = np.empty(2 * ns, np.int64)
+                        grown[:ns] = seeds
+                        seeds = grown
+                    seeds[ns] = s
+                    ns += 1
+                if a == np.inf:
+                    J[s] = -np.inf
+                    pol[s] = -1
+                elif b == np.inf and stochastic:
+                    J[s] = crash
+                elif b == np.inf:
+                    J[s] = np.inf
+                if a != np.inf:
+                    active[s] = 1
+                for m in range(26):
+                    t = s + offs[m]
+                    if node_p[t] != np.inf:
+                        active[t] = 1
+    return seeds[:ns], changed, mn, mr, bad
+
+
+@numba.njit(cache=True)
+def _pad_fields(node, rate):
+    """Padded flat copies (border forbidden) and (min free node, min free rate, any bad value)."""
+    nz, ny, nx = node.shape
+    nyp, nxp = ny + 2, nx + 2
+    n = (nz + 2) * nyp * nxp
+    node_p = np.empty(n)
+    rate_p = np.empty(n)
+    node_p[:] = np.inf
+    rate_p[:] = 0.0
+    mn = np.inf
+    mr = np.inf
+    bad = False
+    for k in range(nz):
+        for i in range(ny):
+            base = ((k + 1) * nyp + i + 1) * nxp + 1
+            for j in range(nx):
+                a = node[k, i, j]
+                r = rate[k, i, j]
+                node_p[base + j] = a
+                rate_p[base + j] = r
+                if np.isnan(a) or a == -np.inf or np.isnan(r) or r < 0:
+                    bad = True
+                elif a != np.inf:
+                    mn = min(mn, a)
+                    mr = min(mr, r)
+    return node_p, rate_p, mn, mr, bad
 
 
 # ---------------------------------------------------------------------------------------------
@@ -662,13 +790,6 @@ class Solution:
         raise NoPathError("the greedy policy cycles (negative costs? lower --k-e or the discount)")
 
 
-def _pad(a: np.ndarray, fill: float) -> np.ndarray:
-    nz, ny, nx = a.shape
-    out = np.full((nz + 2, ny + 2, nx + 2), fill, dtype=np.float64)
-    out[1:-1, 1:-1, 1:-1] = a
-    return out.ravel()
-
-
 def _offsets(padded_shape) -> np.ndarray:
     _, nyp, nxp = padded_shape
     return (_MOVES[:, 0] * nyp * nxp + _MOVES[:, 1] * nxp + _MOVES[:, 2]).astype(np.int64)
@@ -676,7 +797,8 @@ def _offsets(padded_shape) -> np.ndarray:
 
 def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: float = 0.0,
           crash_cost: float | None = None, tol: float | None = None, max_sweeps: int = 100000,
-          warm: Solution | None = None) -> Solution:
+          warm: Solution | None = None, inplace: bool = False,
+          changed_box: tuple[slice, slice, slice] | None = None) -> Solution:
     """Value iteration (Gauss-Seidel, alternating orders) for the cost-to-go to ``goal``.
 
     Parameters
@@ -701,6 +823,13 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
     warm : Solution, optional
         A previous solution for the same goal, grid, alpha and slip; repaired instead of solved
         from scratch.
+    inplace : bool
+        With ``warm``: reuse (and overwrite) its arrays instead of copying them, so a local
+        change costs one pass over the fields plus the repair. ``warm`` must not be used after.
+    changed_box : (slice, slice, slice), optional
+        With ``warm`` and ``inplace``: the caller's promise that the fields differ from
+        ``warm``'s only inside this (k, i, j) box (e.g. the camera frustum's sub-block), so
+        nothing outside it is even read.
 
     Returns
     -------
@@ -720,37 +849,57 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         raise InputError(f"goal cell {goal} outside the grid {shape}")
     if not np.isfinite(node[goal]):
         raise NoPathError(f"goal cell {goal} lies in an obstacle (cost infinite: risk above threshold)")
-    node_p = _pad(node, INF)
-    rate_p = _pad(rate, 0.0)
-    mn, mr, bad = _min_free(node_p, rate_p)
+    t0 = time.perf_counter()
+    stochastic = slip > 0.0
+    pshape = (shape[0] + 2, shape[1] + 2, shape[2] + 2)
+    offs = _offsets(pshape)
+    if warm is not None:
+        if warm.spec_shape != shape or warm.goal != goal or warm.alpha != alpha or warm.slip != slip:
+            raise InputError("warm start needs the same grid, goal, discount and slip")
+    if warm is not None and inplace:
+        node_p, rate_p, J, pol = warm.node, warm.rate, warm.J, warm.policy
+        active = np.zeros(J.size, np.uint8)
+        crash = warm.crash_cost
+        if changed_box is None:
+            box = np.array([0, shape[0], 0, shape[1], 0, shape[2]], np.int64)
+        else:
+            box = np.array([v for sl, n in zip(changed_box, shape, strict=True) for v in sl.indices(n)[:2]],
+                           np.int64)
+        seeds, nchanged, mn, mr, bad = _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active,
+                                                     stochastic, float(crash), box)
+        # padded, inclusive, one cell of margin: where the diff may have activated cells
+        scan = np.array([box[0], box[1] + 1, box[2], box[3] + 1, box[4], box[5] + 1], np.int64)
+        if changed_box is not None:
+            mn = min(mn, warm.stats.get("min_node", mn))
+            mr = min(mr, warm.stats.get("min_rate", mr))
+    else:
+        node_p, rate_p, mn, mr, bad = _pad_fields(node, rate)
     if bad:
         raise InputError("cost fields contain NaN, -inf or a negative per-metre rate")
     if alpha == 1.0:
         if not mn + cell * mr > 0:
             raise InputError("with discount 1 every move must cost > 0; the exploration gain (k_e) is "
                              "too strong for the other weights: lower k_e or use a discount < 1")
-    stochastic = slip > 0.0
     if tol is None:
         tol = 1e-6 * cell if stochastic else 0.0
-    t0 = time.perf_counter()
-    pshape = (shape[0] + 2, shape[1] + 2, shape[2] + 2)
-    offs = _offsets(pshape)
     lens = cell * np.sqrt((_MOVES**2).sum(axis=1)).astype(np.float64)
     gflat = ((goal[0] + 1) * pshape[1] + goal[1] + 1) * pshape[2] + goal[2] + 1
+    if not (warm is not None and inplace):
+        scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
     reset = 0
-    stats: dict = {}
+    stats: dict = {"min_node": float(mn), "min_rate": float(mr)}
     if warm is not None:
-        if warm.spec_shape != shape or warm.goal != goal or warm.alpha != alpha or warm.slip != slip:
-            raise InputError("warm start needs the same grid, goal, discount and slip")
-        J = warm.J.copy()
-        pol = warm.policy.copy()
-        crash = warm.crash_cost
-        active = np.zeros(J.size, np.uint8)
-        seeds, nchanged = _diff(node_p, rate_p, warm.node, warm.rate, offs, active, J, pol, stochastic,
-                                float(crash))
+        if not inplace:
+            crash = warm.crash_cost
+            J, pol, active, seeds, nchanged = _diff(node_p, rate_p, warm.node, warm.rate, offs, warm.J,
+                                                    warm.policy, stochastic, float(crash))
         if not stochastic and seeds.size:
             # Values of cells whose greedy chain meets a dearer cell are no longer upper bounds.
-            reset = _invalidate(seeds, pol, offs, J, np.zeros(J.size, np.uint8), active, node_p)
+            reset, rbox = _invalidate(seeds, pol, offs, J, np.zeros(J.size, np.uint8), active, node_p,
+                                      np.array(pshape, np.int64))
+            if changed_box is not None and inplace:
+                scan = np.array([min(scan[0], rbox[0]), max(scan[1], rbox[1]), min(scan[2], rbox[2]),
+                                 max(scan[3], rbox[3]), min(scan[4], rbox[4]), max(scan[5], rbox[5])])
         stats["changed_cells"] = int(nchanged)
     else:
         blocked = np.isposinf(node_p)
@@ -782,7 +931,7 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
     else:
         # forbidden cells hold J = -inf: no relaxation can ever improve on it
         sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
-                                               float(alpha), gflat, pshape_a, int(max_sweeps), 0)
+                                               float(alpha), gflat, pshape_a, int(max_sweeps), 0, scan)
     elapsed = time.perf_counter() - t0
     return Solution(spec_shape=shape, cell=float(cell), goal=goal, alpha=float(alpha), slip=float(slip),
                     crash_cost=float(crash), tol=float(tol), J=J, policy=pol, node=node_p, rate=rate_p,

@@ -157,7 +157,8 @@ def fractal_terrain(nx: int, ny: int, cell: float, seed: int, relief: float = 38
     ridged = 1.0 - np.sqrt(f2**2 + 0.05**2) / 2.5
     h = (1.0 - ridge_weight) * f1 + ridge_weight * 2.0 * ridged
     oy, ox = (py - ny) // 2, (px - nx) // 2
-    h = h[oy:oy + ny, ox:ox + nx]
+    # A light smoothing (0.7 cell) removes cell-scale cusps that real DEMs average out.
+    h = ndimage.gaussian_filter(h, 0.7, mode="nearest")[oy:oy + ny, ox:ox + nx]
     h = (h - h.min()) / (h.max() - h.min())
     h = h ** valley_power
     return (base + relief * h).astype(np.float32)
@@ -213,7 +214,7 @@ def read_dem(path) -> Heightfield:
             if src.crs is None:
                 raise InputError(f"{path}: the DEM has no CRS")
             if not src.crs.is_projected:
-                raise InputError(f"{path}: the DEM's CRS is geographic ({crs_to_string(src.crs)}); "
+                raise InputError(f"{path}: the DEM's CRS is not projected ({crs_to_string(src.crs)}); "
                                  "reproject it to a metric CRS first, e.g. gdalwarp -t_srs EPSG:32610")
             t = src.transform
             if t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0:

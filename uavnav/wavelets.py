@@ -221,6 +221,58 @@ def block_reduce(a: np.ndarray, b: int, how: str = "mean", weights: np.ndarray |
     return np.where(n > 0, out, np.nan)
 
 
+@nb.njit(cache=True)
+def _block_stats(f, p, pr, valid, b):
+    h, w = f.shape
+    hb, wb = (h + b - 1) // b, (w + b - 1) // b
+    z = np.full((hb, wb), np.nan, np.float32)
+    rough = np.full((hb, wb), np.nan, np.float32)
+    allv = np.ones((hb, wb), np.bool_)
+    sp = np.zeros(wb)
+    se = np.zeros(wb)
+    n = np.zeros(wb, np.int64)
+    e2, ne = 0.0, 0
+    fmin, fmax = np.inf, -np.inf
+    for i in range(hb):
+        sp[:] = 0.0
+        se[:] = 0.0
+        n[:] = 0
+        for r in range(i * b, min(h, i * b + b)):
+            for c in range(w):
+                j = c // b
+                if valid[r, c]:
+                    sp[j] += p[r, c]
+                    d = f[r, c] - pr[r, c]
+                    se[j] += d * d
+                    n[j] += 1
+                    v = f[r, c]
+                    if v < fmin:
+                        fmin = v
+                    if v > fmax:
+                        fmax = v
+                else:
+                    allv[i, j] = False
+        for j in range(wb):
+            if n[j] > 0:
+                z[i, j] = sp[j] / n[j]
+                rough[i, j] = np.sqrt(se[j] / n[j])
+                e2 += se[j]
+                ne += n[j]
+    return z, rough, allv, e2, ne, fmin, fmax
+
+
+def block_stats(f: np.ndarray, p: np.ndarray, pr: np.ndarray, valid: np.ndarray, b: int):
+    """Per b x b block (edge blocks partial) over the valid cells: mean of ``p`` (the level-j
+    model ``P_j f``), RMS of ``f - pr`` (the approximation error against ``pr = P_R f``) and
+    whether every cell is valid; plus the sum of squared errors, the valid count and the
+    min / max of ``f`` (for normalisations). One pass, no temporaries.
+
+    Returns ``(z (Hb, Wb) f32, rough (Hb, Wb) f32, all_valid (Hb, Wb) bool, sum_e2, n, fmin, fmax)``.
+    """
+    return _block_stats(np.ascontiguousarray(f, np.float32), np.ascontiguousarray(p, np.float32),
+                        np.ascontiguousarray(pr, np.float32), np.ascontiguousarray(valid), int(b))
+
+
 def levels_of_detail(f: np.ndarray, levels: list[int]) -> list[np.ndarray]:
     """``P_j f`` for each j in ``levels`` (for the paper's Figs 3-4 style panels)."""
     z, _ = fill_nodata(np.asarray(f, np.float32))

@@ -187,7 +187,9 @@ def _ground_range(hf: Heightfield, ob_xy, rad: float) -> tuple[float, float]:
 def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generator,
                     n_buildings: int = 6, n_trees: int = 40, n_poles: int = 6,
                     corridor: float = 60.0, on_line_fraction: float = 0.35,
-                    keep_clear: float = 50.0, agl: float | None = None) -> list:
+                    keep_clear: float = 30.0, agl: float | None = None,
+                    flight_z=None, vertical_clearance: float = 5.0,
+                    lateral_clearance: float = 6.0) -> list:
     """Scatter buildings, trees and poles along and near a polyline.
 
     Parameters
@@ -208,6 +210,12 @@ def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generat
         No obstacle within this distance (m) of the first point (take-off area).
     agl : float or None
         Flight height above ground; if given, some towers are taller than it.
+    flight_z : callable or None
+        ``flight_z(x, y)`` -> flight altitude (m AMSL) of the nearest track point. If
+        given, an obstacle whose footprint comes within ``lateral_clearance`` m of the
+        track is capped ``vertical_clearance`` m below the flight (the simulated vehicle
+        flies the line blindly, so it must pass over what is on it; what the planner
+        should avoid stands beside it or rises above the flight level just off it).
     """
     seg = np.diff(path_xy, axis=0)
     seglen = np.hypot(seg[:, 0], seg[:, 1])
@@ -232,7 +240,10 @@ def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generat
             s = rng.uniform(min(keep_clear, 0.3 * total), total * 0.97)
             p, t = point_at(s)
             nrm = np.array([-t[1], t[0]])
-            off = rng.uniform(-6.0, 6.0) if on_line else rng.choice([-1, 1]) * rng.uniform(rad + 8.0, corridor)
+            if on_line:
+                off = rng.uniform(-6.0, 6.0)
+            else:
+                off = rng.choice([-1, 1]) * rng.uniform(rad + 8.0, corridor)
             q = p + off * nrm
             if hf.contains(q[0], q[1]) and free(q, rad):
                 return q, t
@@ -252,16 +263,24 @@ def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generat
         if q is None:
             continue
         lo, hi = _ground_range(hf, q, rad)
+        cap = np.inf
+        if flight_z is not None:
+            d = np.hypot(path_xy[:, 0] - q[0], path_xy[:, 1] - q[1]).min() - rad
+            if d < lateral_clearance:
+                cap = flight_z(q[0], q[1]) - vertical_clearance - hi
+                if cap < 3.0:
+                    continue
         if kind == "building":
             yaw = float(np.arctan2(t[1], t[0]) + rng.uniform(-0.4, 0.4))
-            height = rng.uniform(6.0, 25.0)
+            height = min(rng.uniform(6.0, 25.0), cap)
             obstacles.append(Box(float(q[0]), float(q[1]), float(hx), float(hy), yaw,
                                  lo - 1.0, hi + height, "building"))
         elif kind == "tree":
-            height = rng.uniform(8.0, 30.0)
+            height = min(rng.uniform(8.0, 30.0), cap)
             obstacles.append(Cylinder(float(q[0]), float(q[1]), float(rad), lo - 1.0, hi + height, "tree"))
         else:
             height = rng.uniform(15.0, 45.0) if agl is None else rng.uniform(0.7, 1.6) * agl
+            height = min(height, cap)
             obstacles.append(Cylinder(float(q[0]), float(q[1]), float(rad), lo - 1.0, hi + height, "pole"))
         taken.append((float(q[0]), float(q[1]), rad))
     return obstacles

@@ -1,0 +1,391 @@
+"""Risk-map benchmark: accuracy against the simulator's true occupancy, OctoMap baseline, speed.
+
+For each flight (``FLIGHT.mcap`` + ``FLIGHT.truth.npz``) the same depth maps are fused
+into
+
+* the uavnav risk map (:class:`uavnav.riskmap.RiskMap`: sensor model (5), law (4), DEM prior);
+* OctoMap (``octomap-python``, ``OcTree.insertPointCloud``: ray casting, hit/miss 0.7/0.4,
+  clamping 0.12/0.97) at the same cell size, its voxel lattice aligned with the grid,
+
+and both are scored at the same grid against ``Truth.occupancy``:
+
+* **detection**: true obstacle cells (obstacle fraction >= 0.5; terrain excluded) that
+  were in view, unoccluded and within range in >= 3 frames (from the TRUE depth and
+  pose), fraction ending with R > 0.8;
+* **false alarms**: true free cells (no terrain, no obstacle in the cell) in view in
+  >= 3 frames, fraction ending with R > 0.8 (also given for >= 1 frame);
+* **unseen**: cells never inside any frustum keep their prior exactly; cells inside
+  but never unoccluded stay within 0.01 of it.
+
+"In view, unoccluded" in a frame: the cell centre is in front of the camera within
+``--max-range``, projects into the image, and lies no more than half a cell diagonal
+behind the true surface at that pixel.
+
+Depth inputs (``--depth``):
+
+* ``noisy`` — the simulator's true depth (rendered at the true pose) with the errors of
+  a depth-from-motion estimator: inverse-depth noise σ_ρ (default 4e-4 1/m, i.e. σ_d =
+  σ_ρ d², 0.16 m at 20 m, 1 m at 50 m), spatially correlated over ~3 px, 2 % outliers
+  (uniform inverse depth, same reported variance), 10 % of pixels without depth (blobs),
+  no depth on the sky; reported variance = (σ_ρ d̂²)²;
+* ``estimated`` — part 1's :class:`uavnav.depth.DepthEstimator` on the logged images.
+
+Poses (``--pose``): ``odom`` (default) — the map update uses the pose the pipeline would
+use (the log's odometry, mapped to the CRS) and its covariance; ``true`` — the true pose.
+
+Run:  .venv/bin/python benchmarks/bench_riskmap.py samples/flight.mcap [more.mcap ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from uavnav.grid import GridSpec
+from uavnav.riskmap import (
+    RiskMap,
+    altitude_span,
+    extent_around_trajectory,
+    ground_from_dem,
+    make_grid,
+    prior_from_dem,
+)
+from uavnav.truth import Truth
+
+THRESH = 0.8
+
+
+# ---------------------------------------------------------------------------------------
+# depth inputs
+# ---------------------------------------------------------------------------------------
+
+
+def noisy_depth(d_true: np.ndarray, rng: np.random.Generator, sigma_rho: float = 4e-4,
+                outliers: float = 0.02, holes: float = 0.10) -> tuple[np.ndarray, np.ndarray]:
+    """Depth-from-motion-like errors on a true depth map; returns (depth, var) in m, m²."""
+    h, w = d_true.shape
+    rho = np.where(np.isfinite(d_true), 1.0 / np.maximum(d_true, 1e-3), np.nan)
+    n = gaussian_filter(rng.standard_normal((h, w)), 1.5)
+    n *= 1.0 / n.std()
+    rho_m = rho + sigma_rho * n
+    out = rng.random((h, w)) < outliers
+    rho_m[out] = rng.uniform(1.0 / 300.0, 0.5, out.sum())
+    blobs = gaussian_filter(rng.standard_normal((h, w)), 6.0)
+    hole = blobs > np.quantile(blobs, 1.0 - holes)
+    rho_m[hole | ~(rho_m > 1.0 / 1000.0)] = np.nan
+    depth = (1.0 / rho_m).astype(np.float32)
+    var = ((sigma_rho * depth.astype(np.float64) ** 2) ** 2).astype(np.float32)
+    return depth, var
+
+
+class EstimatedDepth:
+    """Part 1's estimator on the logged images (frames in the log's order)."""
+
+    def __init__(self, log_path: Path, n: int):
+        from uavnav.depth import DepthEstimator
+        from uavnav.mcaplog import open_log
+
+        self._log = open_log(log_path)
+        cam = self._log.camera
+        self._est = DepthEstimator(cam.K, cam.width, cam.height)
+        self._frames = self._log.frames(max_frames=n)
+
+    def next(self):
+        fr = next(self._frames)
+        res = self._est.update(fr.image, fr.T_enu_cam, fr.pose_cov)
+        return fr.stamp, res.depth, res.var
+
+
+# ---------------------------------------------------------------------------------------
+# visibility from the true depth
+# ---------------------------------------------------------------------------------------
+
+
+def project_block(rm: RiskMap, K, w, h, T, far):
+    """Flat grid indices, optical-axis distances and pixel indices of the frustum's cells."""
+    block = rm.frustum_block(K, w, h, T, far)
+    if block is None:
+        return None
+    sp = rm.spec
+    ks, is_, js = block
+    R, t = T[:3, :3], T[:3, 3]
+    dx = sp.x_centers()[js] - t[0]
+    dy = sp.y_centers()[is_] - t[1]
+    dz = sp.z_centers()[ks] - t[2]
+    cam = [R[0, a] * dx[None, None, :] + R[1, a] * dy[None, :, None] + R[2, a] * dz[:, None, None]
+           for a in range(3)]
+    zc = cam[2]
+    sel = np.flatnonzero((zc > rm.min_range) & (zc < far))
+    x, y, z = cam[0].ravel()[sel], cam[1].ravel()[sel], zc.ravel()[sel]
+    ui = np.rint(K[0, 0] * x / z + K[0, 1] * y / z + K[0, 2]).astype(np.int64)
+    vi = np.rint(K[1, 1] * y / z + K[1, 2]).astype(np.int64)
+    ok = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    sel, z, ui, vi = sel[ok], z[ok], ui[ok], vi[ok]
+    ni, nj = is_.stop - is_.start, js.stop - js.start
+    kk, rem = np.divmod(sel, ni * nj)
+    ii, jj = np.divmod(rem, nj)
+    gidx = ((kk + ks.start) * sp.ny + (ii + is_.start)) * sp.nx + (jj + js.start)
+    return gidx, z, vi * w + ui
+
+
+# ---------------------------------------------------------------------------------------
+# OctoMap baseline
+# ---------------------------------------------------------------------------------------
+
+
+class OctoMapBaseline:
+    """OctoMap fed the same depth maps; read back onto the risk-map grid."""
+
+    def __init__(self, spec: GridSpec, max_range: float):
+        import octomap
+
+        self.spec = spec
+        self.max_range = max_range
+        self.tree = octomap.OcTree(spec.cell)
+        self.tree.setProbHit(0.7)
+        self.tree.setProbMiss(0.4)
+        self.tree.setClampingThresMin(0.12)
+        self.tree.setClampingThresMax(0.97)
+        self.tree.setOccupancyThres(0.5)
+        # octree keys are 16 bit: work relative to the grid's corner (a multiple of the cell,
+        # so OctoMap's voxels coincide with the grid's cells)
+        self.offset = np.array([spec.west, spec.south, spec.z_bottom], float)
+        self.seconds = 0.0
+        self.frames = 0
+
+    def insert(self, depth, usable, K, T):
+        h, w = depth.shape
+        v, u = np.nonzero(usable)
+        d = depth[v, u].astype(float)
+        rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(d)], 1)
+        pts = (rays * d[:, None]) @ T[:3, :3].T + T[:3, 3] - self.offset
+        t0 = time.perf_counter()
+        self.tree.insertPointCloud(np.ascontiguousarray(pts), T[:3, 3] - self.offset, maxrange=self.max_range)
+        self.seconds += time.perf_counter() - t0
+        self.frames += 1
+
+    def probability(self) -> np.ndarray:
+        """OctoMap occupancy at the grid's cells (0.5 where OctoMap has no node)."""
+        sp = self.spec
+        out = np.full(sp.shape, 0.5, np.float32)
+        for leaf in self.tree.begin_leafs():
+            c = np.asarray(leaf.getCoordinate()) + self.offset
+            half = 0.5 * leaf.getSize()
+            j0 = int(round((c[0] - half - sp.west) / sp.cell))
+            i0 = int(round((sp.north - (c[1] + half)) / sp.cell))
+            k0 = int(round((c[2] - half - sp.z_bottom) / sp.cell))
+            n = max(1, int(round(2 * half / sp.cell)))
+            if j0 >= sp.nx or i0 >= sp.ny or k0 >= sp.nz or j0 + n <= 0 or i0 + n <= 0 or k0 + n <= 0:
+                continue
+            out[max(k0, 0):k0 + n, max(i0, 0):i0 + n, max(j0, 0):j0 + n] = leaf.getOccupancy()
+        return out
+
+
+# ---------------------------------------------------------------------------------------
+# one flight
+# ---------------------------------------------------------------------------------------
+
+
+def odom_poses(log_path: Path, truth: Truth):
+    """T_map_cam and pose covariance from the log's odometry at the image stamps."""
+    from uavnav.mcaplog import open_log
+
+    with open_log(log_path) as log:
+        T_enu_base, cov, ok = log.pose_at(truth.stamps)
+        frame = log.map_frame(truth.crs, truth.geoid_offset)
+        T_base_cam = log.camera.T_base_cam
+    T = np.full_like(T_enu_base, np.nan)
+    idx = np.flatnonzero(ok)
+    Te = T_enu_base[idx] @ T_base_cam
+    pos = frame.enu_to_map(Te[:, :3, 3])  # (N, 3): geo.enu_to_map needs a 2D array
+    for m, n in enumerate(idx):
+        Tm = np.eye(4)
+        Tm[:3, :3] = frame.rotation_enu_to_map(Te[m, :3, 3]) @ Te[m, :3, :3]
+        Tm[:3, 3] = pos[m]
+        T[n] = Tm
+    return T, cov
+
+
+def run_flight(log_path: Path, args) -> dict:
+    truth_path = log_path.with_name(log_path.name.replace(".mcap", ".truth.npz"))
+    truth = Truth.load(truth_path)
+    n = len(truth) if args.frames is None else min(args.frames, len(truth))
+    K, w, h = truth.K, truth.width, truth.height
+    T_true = truth.T_map_cam[:n]
+    if args.pose == "odom":
+        T_use, cov = odom_poses(log_path, truth)
+        T_use = T_use[:n]
+        cov = None if cov is None else cov[:n]
+    else:
+        T_use, cov = T_true, None
+    good = np.all(np.isfinite(T_use.reshape(n, -1)), axis=1)
+
+    # grid around the flown trajectory plus the useful range, DEM prior
+    bounds = extent_around_trajectory(T_true[:, :3, 3], args.max_range)
+    dem = log_path.with_name("dem.tif")
+    spec2 = make_grid(truth.crs, bounds, (0.0, args.cell), args.cell)
+    if dem.exists():
+        ground = ground_from_dem(spec2, dem)
+    else:
+        xx, yy = np.meshgrid(spec2.x_centers(), spec2.y_centers())
+        ground = truth.ground(xx, yy).astype(np.float32)
+    zspan = altitude_span(ground, T_true[:, 2, 3], margin=20.0, reach=args.max_range)
+    spec = make_grid(truth.crs, bounds, zspan, args.cell)
+    prior = prior_from_dem(spec, ground)
+    rm = RiskMap(spec, prior, xi=args.xi, max_range=args.max_range, sigma_max=args.sigma_max,
+                 footprint=bool(args.footprint))
+    t0 = time.perf_counter()
+    terr, obst = truth.occupancy(spec)
+    t_occ = time.perf_counter() - t0
+    print(f"  grid {spec.nx}x{spec.ny}x{spec.nz} = {np.prod(spec.shape) / 1e6:.1f} M cells of {spec.cell:g} m; "
+          f"{n} frames; truth occupancy in {t_occ:.1f} s", file=sys.stderr)
+
+    octo = OctoMapBaseline(spec, args.max_range) if args.octomap else None
+    vis = np.zeros(np.prod(spec.shape), np.uint16)  # unoccluded views within --max-range
+    vis_near = np.zeros(np.prod(spec.shape), np.uint16)  # ... within --score-range
+    in_frustum = np.zeros(np.prod(spec.shape), bool)
+    rng = np.random.default_rng(args.seed)
+    est = EstimatedDepth(log_path, n) if args.depth == "estimated" else None
+    t_update = []
+    diag = np.sqrt(3) / 2 * spec.cell
+    cache = None
+    if args.cache is not None:
+        cache_file = Path(args.cache) / f"{log_path.stem}.{truth_path.stat().st_size}.true_depth.npy"
+        if cache_file.exists():
+            cache = np.load(cache_file, mmap_mode="r")
+        else:
+            cache_file.parent.mkdir(parents=True, exist_ok=True)
+            cache = np.lib.format.open_memmap(cache_file, "w+", np.float32, (len(truth), h, w))
+            for i in range(len(truth)):
+                cache[i] = truth.depth(i)
+            cache.flush()
+    for i in range(n):
+        d_true = truth.depth(i) if cache is None else np.asarray(cache[i])
+        if est is not None:
+            stamp, depth, var = est.next()
+            if abs(stamp - truth.stamps[i]) > 1e-6:
+                raise RuntimeError(f"frame {i}: log stamp {stamp} != truth stamp {truth.stamps[i]}")
+        else:
+            depth, var = noisy_depth(d_true, rng, args.sigma_rho)
+        # bookkeeping of what the camera truly saw (true pose, true depth)
+        pr = project_block(rm, K, w, h, T_true[i], args.max_range)
+        if pr is not None:
+            gidx, z, pix = pr
+            in_frustum[gidx] = True
+            s_true = z - d_true.ravel()[pix]
+            ok = s_true <= diag
+            seen = gidx[ok]
+            vis[seen] = np.minimum(vis[seen], 65534) + 1
+            near = gidx[ok & (z <= args.score_range)]
+            vis_near[near] = np.minimum(vis_near[near], 65534) + 1
+        if not good[i]:
+            continue
+        pr_used = project_block(rm, K, w, h, T_use[i], args.max_range)
+        if pr_used is not None:
+            in_frustum[pr_used[0]] = True
+        ps = 0.0 if cov is None else cov[i]
+        t0 = time.perf_counter()
+        rm.update(depth, var, K, T_use[i], ps)
+        t_update.append(time.perf_counter() - t0)
+        if octo is not None:
+            sig = np.sqrt(var)
+            usable = (depth > 0) & np.isfinite(depth) & (sig <= args.sigma_max) & (sig <= 0.15 * depth + spec.cell)
+            octo.insert(depth, usable, K, T_use[i])
+        if (i + 1) % 50 == 0:
+            print(f"  frame {i + 1}/{n}", file=sys.stderr)
+
+    R = rm.probability().ravel()
+    obstacle = obst.ravel() >= 0.5
+    free = (terr.ravel() == 0) & (obst.ravel() == 0)
+    res = {"flight": log_path.name, "frames": n, "grid": spec.shape, "cells": int(R.size),
+           "depth": args.depth, "pose": args.pose}
+    maps = {"uavnav": R}
+    if octo is not None:
+        t0 = time.perf_counter()
+        maps["octomap"] = octo.probability().ravel()
+        res["octomap_readback_s"] = time.perf_counter() - t0
+    def frac(m, sel):
+        return float(np.mean(m[sel] > THRESH)) if sel.any() else float("nan")
+
+    for tag, vv in (("", vis_near), ("_all", vis)):
+        det_set = obstacle & (vv >= 3)
+        fa3 = free & (vv >= 3)
+        fa1 = free & (vv >= 1)
+        res[f"n_obstacle_cells_seen3{tag}"] = int(det_set.sum())
+        res[f"n_free_cells_seen3{tag}"] = int(fa3.sum())
+        res[f"n_free_cells_seen1{tag}"] = int(fa1.sum())
+        for name, m in maps.items():
+            res[f"{name}_detection{tag}"] = frac(m, det_set)
+            res[f"{name}_false_alarm3{tag}"] = frac(m, fa3)
+            res[f"{name}_false_alarm1{tag}"] = frac(m, fa1)
+    p0 = rm.prior.ravel()
+    never = ~in_frustum
+    hidden = in_frustum & (vis == 0)
+    res["unseen_never_in_frustum_max_dev"] = float(np.max(np.abs(R[never] - p0[never]))) if never.any() else 0.0
+    res["unseen_hidden_frac_within_0.01"] = (float(np.mean(np.abs(R[hidden] - p0[hidden]) < 0.01))
+                                             if hidden.any() else 1.0)
+    res["_arrays"] = {"R": R, "prior": p0, "obstacle_frac": obst.ravel(), "terrain_frac": terr.ravel(),
+                      "vis": vis, "vis_near": vis_near, "spec": spec, **({"octomap": maps["octomap"]} if "octomap" in maps else {})}
+    tu = np.array(t_update)
+    res["uavnav_update_ms_mean"] = 1e3 * tu.mean()
+    res["uavnav_update_ms_median"] = 1e3 * np.median(tu)
+    res["uavnav_frames_per_s"] = 1.0 / tu.mean()
+    if octo is not None:
+        res["octomap_insert_ms_mean"] = 1e3 * octo.seconds / max(octo.frames, 1)
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("logs", nargs="*", type=Path, default=[Path("samples/flight.mcap")])
+    ap.add_argument("--depth", choices=["noisy", "estimated"], default="noisy")
+    ap.add_argument("--pose", choices=["odom", "true"], default="odom")
+    ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--cell", type=float, default=2.0)
+    ap.add_argument("--xi", type=float, default=2.0)
+    ap.add_argument("--max-range", type=float, default=150.0)
+    ap.add_argument("--sigma-max", type=float, default=4.0)
+    ap.add_argument("--score-range", type=float, default=80.0,
+                    help="score cells seen unoccluded within this distance (m along the optical axis)")
+    ap.add_argument("--sigma-rho", type=float, default=4e-4)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-octomap", dest="octomap", action="store_false")
+    ap.add_argument("--centre-only", dest="footprint", action="store_false",
+                    help="the paper's centre-pixel comparison only (no footprint / pose sampling)")
+    ap.add_argument("--cache", default=None, help="directory to cache the rendered true depth maps in")
+    args = ap.parse_args(argv)
+    for log in args.logs:
+        if not log.exists():
+            print(f"skip {log}: not found (run `make samples`)", file=sys.stderr)
+            continue
+        print(f"== {log} (depth: {args.depth}, pose: {args.pose})", file=sys.stderr)
+        r = run_flight(log, args)
+        print(f"flight {r['flight']}: {r['frames']} frames, grid {r['grid']} ({r['cells'] / 1e6:.1f} M cells of "
+              f"{args.cell:g} m), depth={r['depth']}, pose={r['pose']}")
+        for tag, rng_ in (("", args.score_range), ("_all", args.max_range)):
+            print(f"  cells seen within {rng_:g} m: {r['n_obstacle_cells_seen3' + tag]} obstacle (>= 3 frames), "
+                  f"{r['n_free_cells_seen3' + tag]} free (>= 3), {r['n_free_cells_seen1' + tag]} free (>= 1)")
+            for name in ("uavnav", "octomap"):
+                if f"{name}_detection{tag}" in r:
+                    print(f"    {name:8s} detection {100 * r[f'{name}_detection{tag}']:6.2f} %   false alarms "
+                          f"{100 * r[f'{name}_false_alarm3{tag}']:5.2f} % (>=3 views), "
+                          f"{100 * r[f'{name}_false_alarm1{tag}']:5.2f} % (>=1 view)")
+        print(f"  unseen: never-in-frustum cells max |R-R0| = {r['unseen_never_in_frustum_max_dev']:.2g}; "
+              f"in frustum but never unoccluded: {100 * r['unseen_hidden_frac_within_0.01']:.2f} % within 0.01 "
+              "of the prior")
+        line = (f"  speed: uavnav update {r['uavnav_update_ms_mean']:.2f} ms/frame mean "
+                f"({r['uavnav_update_ms_median']:.2f} median) = {r['uavnav_frames_per_s']:.0f} frames/s")
+        if "octomap_insert_ms_mean" in r:
+            line += (f"; octomap insertPointCloud {r['octomap_insert_ms_mean']:.1f} ms/frame "
+                     f"(ratio {r['octomap_insert_ms_mean'] / r['uavnav_update_ms_mean']:.1f}x)")
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,210 @@
+"""Depth with variance: motion field, direct estimator, Kalman filter, end to end on truth."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from uavnav.depth import (
+    DepthEstimator,
+    direct_inverse_depth,
+    kalman_update,
+    motion_field,
+    motion_field_matrices,
+    pose_variance,
+    predict_inverse_depth,
+)
+from uavnav.pyramid import build_pyramid, scale_intrinsics
+
+
+def test_motion_field_matrices_match_finite_differences():
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-20, 20, 50), rng.uniform(-15, 15, 50), rng.uniform(5, 80, 50)])
+    t = np.array([1.5, -0.7, 4.0])       # camera velocity, m/s (camera frame)
+    w = np.array([0.2, -0.3, 0.15])      # camera angular velocity, rad/s
+    h = 1e-5
+
+    def proj(dt):  # scene points seen from the moving camera: X_dot = -t - w x X
+        R = Rotation.from_rotvec(-w * dt).as_matrix()
+        Xc = X @ R.T - t * dt
+        return Xc[:, :2] / Xc[:, 2:]
+
+    fd = (proj(h) - proj(-h)) / (2 * h)
+    x, y = X[:, 0] / X[:, 2], X[:, 1] / X[:, 2]
+    u = motion_field(x, y, 1 / X[:, 2], t, w)
+    np.testing.assert_allclose(u, fd, rtol=1e-6, atol=1e-8)
+    A, B = motion_field_matrices(0.3, -0.2)
+    np.testing.assert_allclose(A, [[-1, 0, 0.3], [0, -1, -0.2]])
+    np.testing.assert_allclose(B, [[-0.06, -1.09, -0.2], [1.04, 0.06, -0.3]])
+
+
+def _analytic_texture(x, y):
+    """Smooth texture E(x, y) in normalised coordinates and its exact gradient."""
+    k = [(37.0, 11.0, 0.3), (-13.0, 29.0, 1.1), (51.0, -23.0, 2.0)]
+    E = sum(np.sin(a * x + b * y + c) for a, b, c in k)
+    Ex = sum(a * np.cos(a * x + b * y + c) for a, b, c in k)
+    Ey = sum(b * np.cos(a * x + b * y + c) for a, b, c in k)
+    return E, Ex, Ey
+
+
+def test_direct_estimator_recovers_inverse_depth_differential_form():
+    # Slanted plane, camera translating and rotating: E_t = -grad E . u exactly (REFERENCE 2).
+    x, y = np.meshgrid(np.linspace(-0.5, 0.5, 120), np.linspace(-0.4, 0.4, 96))
+    x, y = x.astype(np.float32), y.astype(np.float32)
+    rho_true = (1 / 40.0 + 0.01 * y + 0.004 * x).astype(np.float32)
+    t = np.array([2.0, 0.5, 3.0])
+    w = np.array([0.01, -0.02, 0.005])
+    _, Ex, Ey = _analytic_texture(x, y)
+    u = motion_field(x, y, rho_true, t, w)
+    Et = -(Ex * u[..., 0] + Ey * u[..., 1])
+    rho, var = direct_inverse_depth(Ex, Ey, Et, x, y, t, w, sigma1=0.0, sigma2=1.0)
+    inner = (slice(3, -3), slice(3, -3))
+    rel = np.abs(rho[inner] - rho_true[inner]) / rho_true[inner]
+    assert np.median(rel) < 2e-3 and np.percentile(rel, 99) < 0.05
+    # the window variance is that of weighted least squares: positive, larger where s.t is small
+    assert np.all(var[inner] > 0)
+    # noise in E_t of std s -> var rho = s^2 sum w^2 (s.t)^2 / (sum w (s.t)^2)^2: check by Monte Carlo
+    rng = np.random.default_rng(1)
+    s = 0.5
+    ests = [direct_inverse_depth(Ex, Ey, Et + rng.normal(0, s, Et.shape).astype(np.float32), x, y, t, w,
+                                 sigma1=0.0, sigma2=s * s)[0][48, 60] for _ in range(400)]
+    _, var_s = direct_inverse_depth(Ex, Ey, Et, x, y, t, w, sigma1=0.0, sigma2=s * s)
+    assert np.var(ests) == pytest.approx(var_s[48, 60], rel=0.2)
+
+
+def _plane_images(Z0, t_cam, W=240, H=180, f=220.0, seed=0, noise=1.0, n=2):
+    """Images of a textured fronto-parallel plane Z = Z0 seen by a translating camera."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
+    big = np.zeros((1024, 1024), np.float32)
+    for s in (4, 8, 16, 32):  # band-limited: the finest scale spans ~3 pixels (no aliasing)
+        big += cv2.resize(rng.normal(size=(1024 // s, 1024 // s)).astype(np.float32), (1024, 1024),
+                          interpolation=cv2.INTER_CUBIC) * s**0.5
+    big = 128 + 40 * big / big.std()
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    imgs, poses = [], []
+    for k in range(n):
+        c = np.asarray(t_cam, float) * k       # camera centre in the plane's frame
+        X = (u - K[0, 2]) / f * (Z0 - c[2]) + c[0]
+        Y = (v - K[1, 2]) / f * (Z0 - c[2]) + c[1]
+        tex = cv2.remap(big, (X / 0.1 + 512).astype(np.float32), (Y / 0.1 + 512).astype(np.float32),
+                        cv2.INTER_CUBIC)
+        imgs.append(np.clip(tex + rng.normal(0, noise, tex.shape), 0, 255).astype(np.float32))
+        T = np.eye(4)
+        T[:3, 3] = c
+        poses.append(T)
+    return imgs, poses, K
+
+
+@pytest.mark.parametrize("t_cam", [(0.6, 0.0, 0.0), (0.3, 0.2, 0.8)])
+def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
+    Z0 = 30.0
+    imgs, poses, K = _plane_images(Z0, t_cam, n=2, noise=2.0)  # the noise the model assumes
+    est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1)
+    est.update(imgs[0], poses[0])
+    res = est.update(imgs[1], poses[1])
+    Zt = Z0 - poses[1][2, 3]
+    ok = np.isfinite(res.depth)
+    assert ok.mean() > 0.5
+    err = (res.depth[ok] - Zt) / Zt
+    assert abs(np.median(err)) < 0.005      # unbiased
+    assert np.median(np.abs(err)) < 0.04    # one image pair, 2 DN noise, 4-5 px of parallax
+    # measurement variance is calibrated: |error| < 2 sigma for about 95 % of pixels
+    cal = np.mean(np.abs(res.rho[ok] - 1 / Zt) < 2 * np.sqrt(res.var_rho[ok]))
+    assert 0.85 < cal < 0.995
+
+
+def test_kalman_variance_shrinks_as_predicted():
+    rng = np.random.default_rng(2)
+    n_pix, n_meas = 20000, 12
+    rho_true, s2, p0 = 0.02, 1e-5, 1e-4
+    rho = rho_true + rng.normal(0, np.sqrt(p0), n_pix)
+    p = np.full(n_pix, p0)
+    for k in range(1, n_meas + 1):
+        rho, p = kalman_update(rho, p, rho_true + rng.normal(0, np.sqrt(s2), n_pix), np.full(n_pix, s2))
+        expect = 1.0 / (1.0 / p0 + k / s2)
+        np.testing.assert_allclose(p, expect, rtol=1e-12)
+        assert np.var(rho - rho_true) == pytest.approx(expect, rel=0.05)
+
+
+def test_predict_inverse_depth_is_exact_for_rigid_motion():
+    rng = np.random.default_rng(3)
+    X = np.column_stack([rng.uniform(-10, 10, 100), rng.uniform(-8, 8, 100), rng.uniform(5, 60, 100)])
+    R = Rotation.from_rotvec([0.05, -0.1, 0.02]).as_matrix()
+    T = np.array([0.3, -0.2, 1.5])
+    X1 = X @ R.T + T
+    rho1, jac = predict_inverse_depth(1 / X[:, 2], R, T, X[:, 0] / X[:, 2], X[:, 1] / X[:, 2])
+    np.testing.assert_allclose(rho1, 1 / X1[:, 2], rtol=1e-12)
+    h = 1e-7
+    rho1b, _ = predict_inverse_depth(1 / X[:, 2] + h, R, T, X[:, 0] / X[:, 2], X[:, 1] / X[:, 2])
+    np.testing.assert_allclose(jac, (rho1b - rho1) / h, rtol=1e-4)
+
+
+def test_pose_variance_matches_monte_carlo_of_the_motion_error():
+    # rho that explains the flow observed under a perturbed motion, to first order
+    rng = np.random.default_rng(4)
+    x, y, rho = 0.2, -0.1, 0.05
+    t = np.array([1.0, 0.2, 0.5])
+    A, B = motion_field_matrices(x, y)
+    g = A @ t                                  # flow per unit rho
+    s_t, s_r = 0.02, 0.001
+    errs = []
+    for _ in range(20000):
+        dT, dw = rng.normal(0, s_t, 3), rng.normal(0, s_r, 3)
+        flow_err = rho * A @ dT + B @ dw         # observed flow = true flow + error
+        errs.append(g @ flow_err / (g @ g))      # least-squares rho correction along g
+    var = pose_variance(x, y, g[0], g[1], rho, s_t, s_r)
+    assert np.var(errs) == pytest.approx(var, rel=0.05)
+
+
+def test_pyramid_intrinsics_follow_pyrdown():
+    img = np.zeros((64, 80), np.float32)
+    img[31, 40] = 1000.0
+    pyr = build_pyramid(img, 3)
+    K = np.array([[100.0, 0, 40], [0, 100.0, 31], [0, 0, 1]])
+    for lev in (1, 2):
+        Kl = scale_intrinsics(K, 0.5**lev)
+        v, u = np.unravel_index(np.argmax(cv2.GaussianBlur(pyr[lev], (3, 3), 0)), pyr[lev].shape)
+        assert abs(u - Kl[0, 2]) <= 0.5 + 1e-9 and abs(v - Kl[1, 2]) <= 0.5 + 1e-9
+
+
+def test_estimator_over_a_synthetic_flight_is_accurate_and_calibrated(tmp_path):
+    from test_mcaplog import write_flight
+
+    from uavnav.mcaplog import open_log
+
+    truth = write_flight(tmp_path / "f.mcap", n_frames=16, width=200, height=150)
+    with open_log(tmp_path / "f.mcap") as log:
+        cam = log.camera
+        est = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=(0.005, 2e-4))
+        covs, cals, rels, sig_prev = [], [], [], None
+        for fr, Zt in zip(log.frames(), truth["depth"], strict=True):
+            res = est.update(fr.image, fr.T_enu_cam)
+            fin = np.isfinite(res.depth) & np.isfinite(Zt)
+            if fr.index < 3:
+                continue
+            sig = np.sqrt(res.var)
+            conf = fin & (sig / res.depth < 0.1)
+            covs.append(conf.mean())
+            rels.append(np.median(np.abs(res.depth - Zt)[conf] / Zt[conf]))
+            cals.append(np.mean(np.abs(res.depth - Zt)[fin] < 2 * sig[fin]))
+            med_sig = np.nanmedian(np.sqrt(res.var_rho) / res.rho)
+            if sig_prev is not None and fr.index > 6:
+                assert med_sig < sig_prev * 1.05  # the filter keeps sharpening
+            sig_prev = med_sig
+    assert covs[-1] > 0.5
+    assert max(rels[-5:]) < 0.05
+    assert 0.85 < np.mean(cals[-5:]) < 0.995
+
+
+def test_estimator_validates_inputs():
+    K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    with pytest.raises(ValueError, match="unknown"):
+        DepthEstimator(K, 80, 60, bogus=1)
+    est = DepthEstimator(K, 80, 60)
+    with pytest.raises(ValueError, match="shape"):
+        est.update(np.zeros((10, 10)), np.eye(4))
+    res = est.update(np.zeros((60, 80), np.uint8), np.eye(4))
+    assert np.isnan(res.depth).all()  # first image: no information

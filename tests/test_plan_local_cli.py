@@ -1,0 +1,150 @@
+"""End-to-end specifications of ``uavnav plan-local`` on synthetic risk maps and routes."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from uavnav.cli.main import cli
+
+from uavnav.grid import GridSpec, write_riskmap
+from uavnav.route import Route, read_route, write_route
+
+CRS = "EPSG:32610"
+
+
+def make_world(tmp_path, building=True, wall=False):
+    """Flat ground at 100 m AMSL, 5 m cells, a building across the straight route."""
+    spec = GridSpec(CRS, 560000.0, 4130000.0, 90.0, 5.0, 60, 40, 16)  # 300 x 200 x 80 m
+    zc = spec.z_centers()
+    ground = np.full((spec.ny, spec.nx), 100.0, np.float32)
+    prior = np.where(zc[:, None, None] < 100.0, 0.97, 0.3) * np.ones(spec.shape)
+    risk = prior.copy()
+    risk[(zc > 100.0)[:, None, None] & np.ones(spec.shape, bool)] = 0.1
+    if building:
+        risk[: np.searchsorted(zc, 175.0), 12:28, 28:34] = 0.95  # 30 x 80 m, 75 m tall
+    if wall:
+        risk[:, :, 40] = 0.99
+    write_riskmap(tmp_path / "riskmap.tif", risk.astype(np.float32), prior.astype(np.float32), ground, spec)
+    return spec, risk
+
+
+def write_test_route(tmp_path, spec, pts_ij, alt=140.0, name="route.geojson"):
+    xy = np.array([[spec.west + (j + 0.5) * spec.cell, spec.north - (i + 0.5) * spec.cell]
+                   for i, j in pts_ij])
+    r = Route(crs=CRS, xy=xy, alt_amsl=np.full(len(xy), alt), props={"agl_m": 40.0})
+    write_route(tmp_path / name, r)
+    return tmp_path / name
+
+
+def run(args):
+    return CliRunner().invoke(cli, ["plan-local", *map(str, args)], catch_exceptions=False)
+
+
+def test_plan_local_end_to_end(tmp_path):
+    spec, risk = make_world(tmp_path)
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 55), (5, 55)])
+    out = tmp_path / "out"
+    res = run([tmp_path / "riskmap.tif", "--route", route, "-o", out / "local.geojson",
+               "--csv", out / "local.csv", "--qgc-plan", out / "local.plan", "--png", out / "local.png",
+               "--min-turn-radius", "8"])
+    assert res.exit_code == 0, res.output
+    assert "max risk crossed" in res.output and "min clearance" in res.output and "sweeps" in res.output
+    doc = json.loads((out / "local.geojson").read_text())
+    path = next(f for f in doc["features"] if f["properties"]["kind"] == "path")
+    lon, lat = np.array(path["geometry"]["coordinates"]).T
+    assert np.all((-123.0 < lon) & (lon < -122.0)) and np.all((37.0 < lat) & (lat < 37.5))
+    p = path["properties"]
+    xyz = np.column_stack([p["x"], p["y"], p["alt_amsl_m"]])
+    kij = spec.world_to_index(xyz)
+    assert spec.contains_index(kij).all()
+    assert (risk[tuple(kij.T)] <= 0.8).all()  # never through the building or the ground
+    # starts at the first waypoint, ends at the last
+    assert np.allclose(xyz[0], [spec.west + 22.5, spec.north - 102.5, 140.0], atol=3.0)
+    assert np.allclose(xyz[-1], [spec.west + 277.5, spec.north - 27.5, 140.0], atol=3.0)
+    # the altitude term brings the path down towards 40 m above the flat ground between waypoints
+    assert abs(np.median(xyz[:, 2]) - 140.0) <= 5.0
+    cells = next(f for f in doc["features"] if f["properties"]["kind"] == "cells")["properties"]
+    assert max(cells["risk"]) <= 0.8
+    s = doc["properties"]["summary"]
+    assert s["max_risk_crossed"] <= 0.8 and s["min_clearance_m"] > 0
+    # local.geojson reads back as a route (same schema)
+    back = read_route(out / "local.geojson")
+    assert len(back.xy) >= 3 and back.crs == CRS
+    rows = list(csv.DictReader(open(out / "local.csv")))
+    assert list(rows[0]) == ["t", "x", "y", "z", "lat", "lon", "alt", "speed"]
+    t = np.array([float(r["t"]) for r in rows])
+    assert np.all(np.diff(t) > 0) and float(rows[-1]["speed"]) == pytest.approx(0.0, abs=1e-6)
+    plan = json.loads((out / "local.plan").read_text())
+    assert plan["fileType"] == "Plan" and len(plan["mission"]["items"]) == len(back.xy)
+    assert (out / "local.png").stat().st_size > 10000
+
+
+def test_plan_local_clips_legs_and_says_so(tmp_path):
+    spec, _ = make_world(tmp_path, building=False)
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 90)])  # second waypoint 150 m east of the map
+    res = run([tmp_path / "riskmap.tif", "--route", route, "-o", tmp_path / "local.geojson"])
+    assert res.exit_code == 0, res.output
+    assert "end clipped to the map edge" in res.output
+    doc = json.loads((tmp_path / "local.geojson").read_text())
+    assert any("clipped" in n for n in doc["properties"]["notes"])
+
+
+@pytest.mark.parametrize("case,msg", [
+    ("goal_in_obstacle", "inside an obstacle"),
+    ("no_path", "no safe path"),
+    ("outside", "outside the risk map"),
+    ("bad_slip", "--slip"),
+])
+def test_plan_local_errors_are_one_line_and_leave_no_files(tmp_path, case, msg):
+    spec, _ = make_world(tmp_path, wall=(case == "no_path"))
+    pts = {"goal_in_obstacle": [(20, 4), (20, 30)], "no_path": [(20, 4), (20, 55)],
+           "outside": [(200, 4), (300, 55)], "bad_slip": [(20, 4), (20, 55)]}[case]
+    alt = 110.0 if case == "goal_in_obstacle" else 140.0
+    route = write_test_route(tmp_path, spec, pts, alt=alt)
+    out = tmp_path / "o"
+    extra = ["--slip", "1.5"] if case == "bad_slip" else []
+    res = run([tmp_path / "riskmap.tif", "--route", route, "-o", out / "local.geojson", "--csv",
+               out / "local.csv", "--png", out / "local.png", *extra])
+    assert res.exit_code != 0
+    lines = [ln for ln in res.output.strip().splitlines() if ln.startswith("Error")]
+    assert len(lines) == 1 and msg in lines[0], res.output
+    assert "Traceback" not in res.output
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_plan_local_replay_reports_changes(tmp_path, monkeypatch):
+    """--replay wiring, with riskmap_io.iter_snapshots replaced by in-memory snapshots."""
+    import uavnav.riskmap_io as rio
+
+    spec, risk = make_world(tmp_path, building=False)
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
+
+    def fake_snapshots(path):
+        a = spec.index_to_world((9, 20, 4))
+        for n in range(3):
+            r = risk.astype(np.float32).copy()
+            if n >= 1:
+                r[:12, 14:26, 30:33] = 0.96  # a new obstacle across the path
+            yield rio.Snapshot(t=float(n), risk=r, spec=spec, position=a + [5.0 * n, 0, 0])
+
+    monkeypatch.setattr(rio, "iter_snapshots", fake_snapshots)
+    (tmp_path / "riskmap.mcap").write_bytes(b"")
+    res = run([tmp_path / "riskmap.tif", "--route", route, "-o", tmp_path / "local.geojson",
+               "--replay", tmp_path / "riskmap.mcap"])
+    assert res.exit_code == 0, res.output
+    lines = [ln for ln in res.output.splitlines() if "replay t=" in ln]
+    assert len(lines) == 3
+    assert "cold" in lines[0] and "warm" in lines[1] and "plan changed at" in lines[1]
+    assert "plan unchanged" in lines[2]
+    ev = json.loads((tmp_path / "local.geojson").read_text())["properties"]["replans"]
+    assert [e["changed"] for e in ev] == [False, True, False]
+    assert all(e["latency_s"] > 0 for e in ev)
+
+
+def test_help_names_units_and_frames():
+    res = CliRunner().invoke(cli, ["plan-local", "--help"])
+    assert res.exit_code == 0
+    for word in ("m AMSL", "m/s", "planning CRS", "--replay", "--slip", "--risk-threshold"):
+        assert word in res.output
