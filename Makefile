@@ -17,8 +17,10 @@ DEM   ?= samples/dem.tif
 LOG   ?= samples/flight.mcap
 OUT   ?= out
 # Start and goal of the sample mission, WGS 84 lon,lat (degrees); see samples/README.md.
-START ?= -122.2880,37.3100
-GOAL  ?= -122.2620,37.3230
+START ?= -122.2808,37.3215
+GOAL  ?= -122.2797,37.3210
+# Geoid undulation N (m) of the log's area: ellipsoidal = orthometric + N (-32 for the samples).
+GEOID ?= -32.0
 # Extra options per stage, e.g. PLAN_GLOBAL_OPTS="--weights 1,0.5,0.2"
 PLAN_GLOBAL_OPTS ?=
 RISKMAP_OPTS     ?=
@@ -45,7 +47,7 @@ $(OUT)/route.geojson: $(DEM) | $(STAMP)
 
 # 2. vision pipeline: flight log (+ route corridor, DEM prior) -> depth maps and risk map
 $(OUT)/riskmap.tif: $(LOG) $(OUT)/route.geojson $(DEM) | $(STAMP)
-	$(UAVNAV) build-riskmap $(LOG) --route $(OUT)/route.geojson --dem $(DEM) -o $(OUT) \
+	$(UAVNAV) build-riskmap $(LOG) --route $(OUT)/route.geojson --dem $(DEM) -o $(OUT) --geoid-offset=$(GEOID) \
 	    --png $(OUT)/riskmap.png $(RISKMAP_OPTS)
 
 # 3. tactical planner: risk map + route -> local path and trajectory

@@ -43,6 +43,7 @@ def simulate(name: str, *extra: str) -> Path:
 def open_pipeline(log_path, smoothing: float = 2.0):
     """Open a log the way the CLI does (smoothed odometry, estimated motion noise)."""
     from uavnav.cli.build_riskmap import prepare_odometry
+
     from uavnav.mcaplog import open_log
 
     log = open_log(log_path)
@@ -150,7 +151,8 @@ def bench_accuracy(name, flight_dir, max_frames=None, every=5):
     cov = [r["coverage"] for r in rows if r["frame"] >= 10]
     print(f"-- {name}, frames >= 10 pooled ({len(cov)} frames):")
     print(f"   ours: median rel err all finite {np.median(cat['rel_all']):.4f}, "
-          f"sigma_Z/Z<10% {np.median(cat['rel_conf']):.4f}; coverage (sigma_Z/Z<10%) mean {np.mean(cov):.3f}, "
+          f"sigma_Z/Z<10% {np.median(cat['rel_conf']):.4f}; "
+          f"coverage (sigma_Z/Z<10%) mean {np.mean(cov):.3f}, "
           f"min {np.min(cov):.3f}; 2-sigma calibration {np.mean(cat['abs_err'] < 2 * cat['sig']):.3f}, "
           f"1-sigma {np.mean(cat['abs_err'] < cat['sig']):.3f}")
     print(f"   DIS MEDIUM + triangulation: median rel err all pixels {np.median(cat['dis_rel_all']):.4f}, "
@@ -171,7 +173,8 @@ def bench_speed(name, flight_dir, max_frames=40):
     dt = time.perf_counter() - t0
     n = len(frames)
     stages = ", ".join(f"{k} {1e3 * v / n:.2f} ms" for k, v in est.timings.items())
-    print(f"   depth stage {cam.width}x{cam.height}: {n / dt:.1f} frames/s ({1e3 * dt / n:.1f} ms/frame: {stages})")
+    print(f"   depth stage {cam.width}x{cam.height}: {n / dt:.1f} frames/s "
+          f"({1e3 * dt / n:.1f} ms/frame: {stages})")
     g = [cv2.GaussianBlur(f[0], (0, 0), 0.5) for f in frames]
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     t0 = time.perf_counter()
@@ -208,8 +211,10 @@ def main() -> None:
     if (ROOT / "samples" / "flight.mcap").exists() and (ROOT / "samples" / "flight.truth.npz").exists():
         flights.append(("samples/flight.mcap", ROOT / "samples"))
     n_long = 120 if args.quick else 400
-    flights.append((f"simulated {n_long} frames seed 11", simulate(f"long{n_long}", "--seed", "11",
-                                                                   "--max-frames", str(n_long))))
+    # a longer mission than the sample's (about 450 m: 50 s at 9 m/s), other seed
+    flights.append((f"simulated {n_long} frames seed 11", simulate(
+        f"long{n_long}", "--seed", "11", "--start", "-122.2808,37.3215", "--goal", "-122.2770,37.3180",
+        "--max-frames", str(n_long))))
     for name, d in flights:
         bench_accuracy(name, d, every=10 if n_long > 200 else 5)
     print("\n== speed (one OpenCV thread; machine shared with other jobs)")

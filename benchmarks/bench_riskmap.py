@@ -238,7 +238,7 @@ def run_flight(log_path: Path, args) -> dict:
     spec = make_grid(truth.crs, bounds, zspan, args.cell)
     prior = prior_from_dem(spec, ground)
     rm = RiskMap(spec, prior, xi=args.xi, max_range=args.max_range, sigma_max=args.sigma_max,
-                 footprint=bool(args.footprint))
+                 footprint=bool(args.footprint), p_clamp=(args.p_min, 0.98))
     t0 = time.perf_counter()
     terr, obst = truth.occupancy(spec)
     t_occ = time.perf_counter() - t0
@@ -347,16 +347,17 @@ def main(argv=None) -> int:
     ap.add_argument("--pose", choices=["odom", "true"], default="odom")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--cell", type=float, default=2.0)
-    ap.add_argument("--xi", type=float, default=2.0)
+    ap.add_argument("--xi", type=float, default=3.0)
     ap.add_argument("--max-range", type=float, default=150.0)
     ap.add_argument("--sigma-max", type=float, default=4.0)
     ap.add_argument("--score-range", type=float, default=80.0,
                     help="score cells seen unoccluded within this distance (m along the optical axis)")
     ap.add_argument("--sigma-rho", type=float, default=4e-4)
+    ap.add_argument("--p-min", type=float, default=0.02, help="lower clamp of the sensor model p")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-octomap", dest="octomap", action="store_false")
-    ap.add_argument("--centre-only", dest="footprint", action="store_false",
-                    help="the paper's centre-pixel comparison only (no footprint / pose sampling)")
+    ap.add_argument("--footprint", action="store_true",
+                    help="sample the depth over the cell's footprint and the pose uncertainty (slower)")
     ap.add_argument("--cache", default=None, help="directory to cache the rendered true depth maps in")
     args = ap.parse_args(argv)
     for log in args.logs:

@@ -60,6 +60,11 @@ def make_dem(path: Path, n: int, seed: int = 7, cell: float = 10.0) -> None:
         ds.write(z, 1)
 
 
+def _cur_rss_mb() -> float:
+    with open("/proc/self/status") as fh:
+        return [int(ln.split()[1]) / 1024 for ln in fh if ln.startswith("VmRSS")][0]
+
+
 def _rss_mb() -> float:
     import resource
 
@@ -68,26 +73,50 @@ def _rss_mb() -> float:
 
 # --- contenders (each runs in a fresh subprocess) ---------------------------------------
 
-def run_ours(dem: str, start: list, goal: list, out: str, level: int | None) -> dict:
-    from uavnav.dem import Dem
-    from uavnav.route import write_route
-    from uavnav.strategic import plan_route
+def run_ours(dem: str, start: list, goal: list, out: str, level: int | None, crs: str) -> dict:
+    """The ``uavnav plan-global`` command, in process (after imports), coordinates in the DEM CRS."""
+    from uavnav.cli.plan_global import plan_global
 
+    import uavnav.strategic as st
+
+    captured = {}
+    orig = st.plan_route
+
+    def spy(*a, **k):  # keep the Plan for the figures below; the command is otherwise untouched
+        captured["plan"] = orig(*a, **k)
+        return captured["plan"]
+
+    st.plan_route = spy
+    args = [dem, "--start", f"{start[0]},{start[1]}", "--goal", f"{goal[0]},{goal[1]}", "--coords-crs", crs,
+            "--weights", ",".join(map(str, WEIGHTS)), "--climb-weight", "0", "-o", out]
+    if level is not None:
+        args += ["--level", str(level)]
     base = _rss_mb()
     t0 = time.perf_counter()
-    with Dem(dem) as d:
-        plan = plan_route(d, tuple(start), tuple(goal), weights=WEIGHTS, level=level, climb_weight=0.0)
-        write_route(out, plan.route)
+    plan_global.main(args, standalone_mode=False)
     t = time.perf_counter() - t0
+    plan = captured["plan"]
     fin = plan.levels[-1]
     np.savez(out + ".npz", rows=fin.rows, cols=fin.cols)
     return {"time_s": t, "peak_rss_mb": _rss_mb(), "baseline_rss_mb": base, "level": plan.stats["level"],
             "refine_to": fin.level, "cost": fin.cost, "e_ref": plan.stats["e_ref_m"],
             "z_min": plan.stats["z_min_m"], "z_max": plan.stats["z_max_m"],
             "cells_searched": plan.stats["cells_searched"], "coarse_cost": plan.stats["coarse_cost"],
-            "t_model": plan.stats["time_coarse_model_s"], "t_coarse_search": plan.stats["time_coarse_search_s"],
-            "t_refine": plan.stats["time_refine_s"], "waypoints": plan.stats["waypoints"],
-            "dx": d.dx, "dy": d.dy}
+            "t_model": plan.stats["time_coarse_model_s"],
+            "t_coarse_search": plan.stats["time_coarse_search_s"],
+            "t_refine": plan.stats["time_refine_s"], "waypoints": plan.stats["waypoints"]}
+
+
+def run_cli_wall(dem: str, start: list, goal: list, out: str, level: int | None, crs: str) -> float:
+    """Wall time of ``uavnav plan-global`` as a user runs it (interpreter start and imports included)."""
+    exe = str(Path(sys.executable).with_name("uavnav"))
+    args = [exe, "plan-global", dem, "--start", f"{start[0]},{start[1]}", "--goal", f"{goal[0]},{goal[1]}",
+            "--coords-crs", crs, "--climb-weight", "0", "-o", out]
+    if level is not None:
+        args += ["--level", str(level)]
+    t0 = time.perf_counter()
+    subprocess.run(args, check=True, capture_output=True)
+    return time.perf_counter() - t0
 
 
 def full_cost_grid(dem: str, level: int, e_ref: float, z_min: float, z_max: float):
@@ -123,7 +152,7 @@ def run_mcp(dem: str, ours_json: str) -> dict:
     o = json.loads(Path(ours_json).read_text())
     c, dx, dy = full_cost_grid(dem, o["level"], o["e_ref"], o["z_min"], o["z_max"])
     gc.collect()
-    before = _rss_mb()
+    before = _cur_rss_mb()
     p = np.load(o["out"] + ".npz")
     s, g = (int(p["rows"][0]), int(p["cols"][0])), (int(p["rows"][-1]), int(p["cols"][-1]))
     t0 = time.perf_counter()
@@ -182,8 +211,9 @@ def run_coarse(dem: str, level: int) -> dict:
 
 
 def _sub(func: str, *args) -> dict:
-    code = ("import json,sys; sys.path.insert(0, %r); import bench_strategic as b; "
-            "print('@@' + json.dumps(b.%s(*json.loads(sys.argv[1]))))" % (str(Path(__file__).parent), func))
+    here = str(Path(__file__).parent)
+    code = (f"import json,sys; sys.path.insert(0, {here!r}); import bench_strategic as b; "
+            f"print('@@' + json.dumps(b.{func}(*json.loads(sys.argv[1]))))")
     res = subprocess.run([sys.executable, "-c", code, json.dumps(list(args))], capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(res.stderr[-3000:])
@@ -192,29 +222,28 @@ def _sub(func: str, *args) -> dict:
 
 
 def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coarse_level=None) -> None:
-    import rasterio
+    from uavnav.dem import Dem
+    from uavnav.geo import crs_to_string
 
-    with rasterio.open(dem) as d:
-        tr, crs_geo = d.transform, d.crs.is_geographic
-    if crs_geo:
-        from uavnav.dem import Dem
-
-        with Dem(dem) as d:
-            tr = d.transform
+    with Dem(dem) as d:  # planning grid (a UTM warp for geographic rasters)
+        tr, crs = d.transform, crs_to_string(d.crs)
     s = [tr.c + (start_rc[1] + 0.5) * tr.a, tr.f + (start_rc[0] + 0.5) * tr.e]
     g = [tr.c + (goal_rc[1] + 0.5) * tr.a, tr.f + (goal_rc[0] + 0.5) * tr.e]
     out = str(work / f"{label}.geojson")
-    o = _sub("run_ours", dem, s, g, out, level)
+    o = _sub("run_ours", dem, s, g, out, level, crs)
     o["out"] = out
+    wall = run_cli_wall(dem, s, g, out + ".cli.geojson", level, crs)
     (work / f"{label}.ours.json").write_text(json.dumps(o))
     m = _sub("run_mcp", dem, str(work / f"{label}.ours.json"))
     print(f"\n== {label}: {dem}")
     print(f"ours: level {o['level']} -> {o['refine_to']}, {o['cells_searched']} cells searched, "
           f"{o['time_s']:.2f} s end to end (model {o['t_model']:.2f} s, coarse search "
           f"{o['t_coarse_search']:.2f} s, refine {o['t_refine']:.2f} s), peak RSS {o['peak_rss_mb']:.0f} MB "
-          f"(after imports {o['baseline_rss_mb']:.0f} MB)")
+          f"(after imports {o['baseline_rss_mb']:.0f} MB); `uavnav plan-global` wall time incl. "
+          f"interpreter start and imports: {wall:.2f} s")
     print(f"MCP_Geometric full resolution ({m['cells']} cells): {m['time_s']:.2f} s, peak RSS "
-          f"{m['peak_rss_mb']:.0f} MB (cost grid built: {m['rss_before_mcp_mb']:.0f} MB)")
+          f"{m['peak_rss_mb']:.0f} MB (current RSS with the cost grid built, before MCP: "
+          f"{m['rss_before_mcp_mb']:.0f} MB)")
     print(f"(a) time ratio MCP/ours = {m['time_s'] / o['time_s']:.2f}x   memory ratio ours/MCP = "
           f"{o['peak_rss_mb'] / m['peak_rss_mb']:.3f}")
     print(f"(b) our path on the full-res cost grid {m['ours_on_full_grid']:.1f} / MCP optimum "
@@ -224,7 +253,8 @@ def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coa
         c = _sub("run_coarse", dem, coarse_level)
         print(f"coarse grid level {coarse_level} {c['shape']}: MCP cost {c['mcp']['cost']:.6f} in "
               f"{c['mcp']['time_s']:.3f} s; Dijkstra {c['dijkstra']['cost']:.6f} in "
-              f"{c['dijkstra']['search_s']:.3f} s; A* {c['astar']['cost']:.6f} in {c['astar']['search_s']:.3f} s "
+              f"{c['dijkstra']['search_s']:.3f} s; A* {c['astar']['cost']:.6f} in "
+              f"{c['astar']['search_s']:.3f} s "
               f"(+ graph/weights {c['graph_and_weights_s']:.3f} s); rel. diff Dijkstra "
               f"{abs(c['dijkstra']['cost'] / c['mcp']['cost'] - 1):.1e}, A* "
               f"{abs(c['astar']['cost'] / c['mcp']['cost'] - 1):.1e}; A* expanded {c['astar']['expanded']} "

@@ -127,6 +127,23 @@ def bench(shape, seed, repeat):
     return to / tm, min(t_warm) / min(t_cold), rel
 
 
+def bench_slip(shape, seed, p=0.1):
+    """The stochastic solver (no peer): time, sweeps and Bellman residual with slip p."""
+    rng = np.random.default_rng(seed)
+    costs = make_grid(shape, rng)
+    ctx = tactical.PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
+    fields = tactical.WeightedSum([(1.0, tactical.CellRateObjective(costs))]).fields(ctx)
+    t0 = time.perf_counter()
+    sol = tactical.solve(fields, 1.0, (0, 0, 0), slip=p)
+    t = time.perf_counter() - t0
+    det = tactical.solve(fields, 1.0, (0, 0, 0))
+    end = tuple(n - 1 for n in shape)
+    print(f"slip {p} on {shape[2]}x{shape[1]}x{shape[0]}: {t:.3f} s ({sol.sweeps} sweeps after "
+          f"{sol.stats['deterministic_init_sweeps']} deterministic ones, {sol.updates / costs.size:.1f} "
+          f"updates/cell), Bellman residual {tactical.bellman_residual(sol):.1e} (tol {sol.tol:.0e}); "
+          f"corner cost {sol.cost_to_go()[end]:.3f} vs deterministic {det.cost_to_go()[end]:.3f}")
+
+
 def bench_samples(out_dir, truth_path):
     """Safety of ``OUT/local.geojson`` (from ``make pipeline``) against the simulator's truth."""
     import json
@@ -192,12 +209,14 @@ def main():
     for size in args.sizes.split(","):
         nx, ny, nz = (int(v) for v in size.lower().split("x"))
         bench((nz, ny, nx), args.seed, args.repeat)
+    bench_slip((16, 64, 64), args.seed)
     from pathlib import Path
 
     if (Path(args.samples_out) / "local.geojson").exists() and Path(args.truth).exists():
         bench_samples(args.samples_out, args.truth)
     else:
-        print(f"samples: skipped ({args.samples_out}/local.geojson or {args.truth} missing; run make pipeline)")
+        print(f"samples: skipped ({args.samples_out}/local.geojson or {args.truth} missing; "
+              "run make pipeline)")
 
 
 if __name__ == "__main__":

@@ -91,7 +91,8 @@ def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, flo
         st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["pos"]) ** 2 * n
                      + (drift * image_dt) ** 2)
         sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["att"]) ** 2 * n)
-        return (max(float(st), 0.002), max(float(sr), 1e-4)), f"odometry pose fused with its twist (tau {tau:g} s)"
+        note = f"odometry pose fused with its twist (tau {tau:g} s)"
+        return (max(float(st), 0.002), max(float(sr), 1e-4)), note
     nz = log.odometry_noise(max(tau, 1.0))
     pos, att, rate = nz["pos"], nz["att"], nz["rate"]
     if not np.isfinite(pos):

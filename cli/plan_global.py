@@ -52,7 +52,8 @@ def _floats(text: str, name: str) -> tuple[float, ...]:
 @click.option("--climb-weight", type=float, default=1.0, show_default=True,
               help="Weight of vertical metres in the distance term (1 = 3D length, 0 = planar).")
 @click.option("--simplify", type=float, default=None,
-              help="Waypoint simplification tolerance in metres (RDP). Default: one cell diagonal.")
+              help="Waypoint simplification tolerance in metres (RDP). Default: two cell "
+                   "diagonals of the final level, at least 20 m.")
 @click.option("--max-spacing", type=float, default=500.0, show_default=True,
               help="Longest leg between waypoints, metres.")
 @click.option("--band", type=int, default=1, show_default=True, help="Band holding the elevations.")
@@ -108,13 +109,28 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
     if sum(wts) == 0:
         raise InputError("--weights: at least one weight must be > 0")
     lod = list(_floats(png_levels, "png-levels")) if png_levels else None
-    with Dem(dem_path, band=band, assume_crs=assume_crs, z_units=z_units, planning_crs=planning_crs) as dem:
+    # The DEM is streamed (strips, then corridor tiles): a large GDAL block cache only costs
+    # memory, so cap it unless the user chose one.
+    import os
+
+    import rasterio
+
+    env = {} if "GDAL_CACHEMAX" in os.environ else {"GDAL_CACHEMAX": 16}
+    with rasterio.Env(**env), Dem(dem_path, band=band, assume_crs=assume_crs, z_units=z_units,
+                                  planning_crs=planning_crs) as dem:
         from uavnav.geo import crs_to_string
 
         pcrs = crs_to_string(dem.crs)
         pname = dem.crs.to_wkt().split('"')[1] if '"' in dem.crs.to_wkt() else pcrs
         if dem.reprojected:
-            why = "geographic raster" if dem.src_crs.is_geographic else "rotated/flipped raster"
+            if planning_crs:
+                why = "--planning-crs"
+            elif dem.src_crs.is_geographic:
+                why = "geographic raster"
+            elif dem.src_crs.is_projected and dem.src_crs.linear_units not in ("metre", "meter"):
+                why = f"raster CRS in {dem.src_crs.linear_units}"
+            else:
+                why = "rotated/flipped raster"
             echo(f"plan-global: {why}; planning in {pcrs} ({pname}) at {dem.dx:.1f} x {dem.dy:.1f} m cells")
         xs, ys = dem.to_planning([sx, gx], [sy, gy], coords_crs)
         if not np.all(np.isfinite(np.r_[xs, ys])):
@@ -129,21 +145,39 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
         r = plan.route
         r.props["planning_crs_name"] = pname
         lon, lat = crs_to_lonlat(r.crs, r.xy[:, 0], r.xy[:, 1])
-        if png:
-            from uavnav.plot_route import plot_plan
+        # Each file is written atomically; if a later one fails, the ones this run created
+        # are removed again, so a failed run leaves no new output behind.
+        created = []
 
-            plot_plan(png, dem, plan, lod_levels=[int(v) for v in lod] if lod else None)
-        if qgc_plan:
-            write_qgc_plan(qgc_plan, lon, lat, r.alt_amsl)
-        if wpl:
-            write_wpl(wpl, lon, lat, r.alt_amsl)
-        write_route(output, r)
+        def _mark(p):
+            if p and not os.path.exists(p):
+                created.append(p)
+
+        try:
+            if png:
+                from uavnav.plot_route import plot_plan
+
+                _mark(png)
+                plot_plan(png, dem, plan, lod_levels=[int(v) for v in lod] if lod else None)
+            if qgc_plan:
+                _mark(qgc_plan)
+                write_qgc_plan(qgc_plan, lon, lat, r.alt_amsl)
+            if wpl:
+                _mark(wpl)
+                write_wpl(wpl, lon, lat, r.alt_amsl)
+            write_route(output, r)
+        except BaseException:
+            for p in created:
+                if os.path.exists(p):
+                    os.unlink(p)
+            raise
     st = plan.stats
     lv = ", ".join(f"L{x.level}: {x.cells} cells" for x in plan.levels)
     echo(
         f"plan-global: {dem.width}x{dem.height} DEM cells of {dem.dx:.1f} x {dem.dy:.1f} m ({pcrs}, "
-        f"z in {dem.z_units}); planned on level {st['level']} ({st['coarse_shape'][1]}x{st['coarse_shape'][0]}) "
-        f"with {algorithm}, refined to level {st['refine_to']} [{lv}]; {st['cells_searched']} cells searched, "
+        f"z in {dem.z_units}); planned on level {st['level']} "
+        f"({st['coarse_shape'][1]}x{st['coarse_shape'][0]}) with {algorithm}, refined to level "
+        f"{st['refine_to']} [{lv}]; {st['cells_searched']} cells searched, "
         f"{st['cells_expanded']} expanded. Path {st['path_length_m'] / 1000:.2f} km (planar "
         f"{st['planar_length_m'] / 1000:.2f} km), climb {st['climb_m']:.0f} m, max roughness "
         f"{st['max_roughness_m']:.1f} m RMS, cost {st['cost']:.0f} eq-m; {st['waypoints']} waypoints at "

@@ -51,17 +51,24 @@ def _positive(name, value, allow_zero=True):
               help="Cells with occupancy probability R above this are never entered.")
 @click.option("--agl", type=float, default=None,
               help="Preferred height above ground, m (default: the route's agl_m, else 40).")
-@click.option("--k-r", type=float, default=20.0, show_default=True,
-              help="Risk weight: cost (metres of flight) per unit of R per cell entered.")
-@click.option("--k-l", type=float, default=1.0, show_default=True,
-              help="Length weight: cost per metre flown (dimensionless).")
-@click.option("--k-h", type=float, default=0.5, show_default=True,
-              help="Altitude weight: cost per metre of |height above ground - agl| per cell entered.")
-@click.option("--k-e", type=float, default=0.0, show_default=True,
-              help="Exploration gain (negative cost) per cell entered where R is near 0.5 "
-                   "(|R-0.5| < 0.1); off by default.")
-@click.option("--k-t", type=float, default=0.0, show_default=True,
-              help="Cost per metre of distance from the strategic leg, per cell entered.")
+@click.option("--cost-form", type=click.Choice(["metre", "cell"]), default="metre", show_default=True,
+              help="How the per-cell terms (risk, altitude, gain, leg distance) are charged: per metre "
+                   "flown (line integral, no bias between straight and diagonal moves) or once per "
+                   "cell entered (the paper's literal k*f(s_j)).")
+@click.option("--k-r", type=float, default=None,
+              help="Risk weight: cost (metres of flight) per metre flown at R = 1 [default 5; "
+                   "cell form: per cell entered, default 20].")
+@click.option("--k-l", type=float, default=None,
+              help="Length weight: cost per metre flown (dimensionless) [default 1].")
+@click.option("--k-h", type=float, default=None,
+              help="Altitude weight: cost per metre flown per metre of |height above ground - agl| "
+                   "[default 0.05; cell form: per cell entered, default 0.5].")
+@click.option("--k-e", type=float, default=None,
+              help="Exploration gain (negative cost) per metre flown where R is near 0.5 "
+                   "(|R-0.5| < 0.1) [default 0 = off]. With --discount 1 it must stay below the "
+                   "other costs.")
+@click.option("--k-t", type=float, default=None,
+              help="Cost per metre flown per metre of distance from the strategic leg [default 0].")
 @click.option("--discount", type=float, default=1.0, show_default=True,
               help="Discount alpha in (0, 1]; 1 = stochastic shortest path.")
 @click.option("--slip", type=float, default=0.0, show_default=True,
@@ -83,17 +90,19 @@ def _positive(name, value, allow_zero=True):
                    "then, warm-started; reports latency and where the plan changed.")
 @handle_errors
 def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start, risk_threshold, agl,
-               k_r, k_l, k_h, k_e, k_t, discount, slip, cruise_speed, max_accel, min_turn_radius, dt,
-               geoid_offset, replay) -> None:
+               cost_form, k_r, k_l, k_h, k_e, k_t, discount, slip, cruise_speed, max_accel,
+               min_turn_radius, dt, geoid_offset, replay) -> None:
     """Plan the local path between the route's waypoints on the risk map (paper §4).
 
     \b
     Dynamic programming over the 26-connected voxel grid of RISKMAP (riskmap.tif with its
-    _prior and _ground files): cost per move = k_r R(s_j) [infinite above --risk-threshold]
-    + k_l |s_j - s_i| + k_h |height above ground - agl| - k_e gain(R ~ 0.5) + k_t distance
-    to the strategic leg; value iteration (Gauss-Seidel, alternating sweeps) to Bellman's
-    equation; greedy policy; one leg per pair of consecutive waypoints inside the map
-    (clipped at its edges). The cells are then shortcut (line of sight on the risk map),
+    _prior and _ground files): cost per move = k_l |s_j - s_i| + the line integral along
+    the move of k_r R + k_h |height above ground - agl| - k_e gain(R ~ 0.5) + k_t distance
+    to the strategic leg (or, --cost-form cell, those terms once per cell entered as in the
+    paper); cells with R above --risk-threshold are never entered; value iteration
+    (Gauss-Seidel, alternating sweeps) to Bellman's equation; greedy policy; one leg per
+    pair of consecutive waypoints inside the map (clipped at its edges). The cells are then
+    shortcut (line of sight on the risk map, never dearer than the cells they replace),
     rounded with arcs of --min-turn-radius and timed at --cruise-speed.
 
     \b
@@ -109,8 +118,12 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     from uavnav.route import read_route
     from uavnav.trajectory import SafetyMap, smooth_path
 
-    for name, v in (("k-r", k_r), ("k-l", k_l), ("k-h", k_h), ("k-e", k_e), ("k-t", k_t)):
-        _positive(name, v)
+    w = dict(T.DEFAULT_WEIGHTS[cost_form])
+    for name, v in (("k_r", k_r), ("k_l", k_l), ("k_h", k_h), ("k_e", k_e), ("k_t", k_t)):
+        if v is not None:
+            _positive(name.replace("_", "-"), v)
+            w[name] = v
+    k_r, k_l, k_h, k_e, k_t = (w[n] for n in ("k_r", "k_l", "k_h", "k_e", "k_t"))
     for name, v in (("cruise-speed", cruise_speed), ("max-accel", max_accel),
                     ("min-turn-radius", min_turn_radius), ("dt", dt)):
         _positive(name, v, allow_zero=False)
@@ -170,7 +183,7 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
 
     def objective_for_leg(leg):
         return T.tactical_objective(threshold=risk_threshold, agl=agl, k_r=k_r, k_l=k_l, k_h=k_h,
-                                    k_e=k_e, k_t=k_t, leg=(leg.start_xyz, leg.goal_xyz))
+                                    k_e=k_e, k_t=k_t, leg=(leg.start_xyz, leg.goal_xyz), per=cost_form)
 
     t0 = time.perf_counter()
     plans = T.plan_legs(ctx, legs, objective_for_leg, alpha=discount, slip=slip)
@@ -189,8 +202,15 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     cells = np.concatenate(cells)
     pts = spec.index_to_world(cells)
     sm = SafetyMap(ctx.risk, spec, risk_threshold, ground)
+    if k_t:
+        # the leg-distance term differs per leg: shortcut each leg under its own costs
+        ranges = [sm.with_costs(p.fields.node, p.fields.rate) for p in plans]
+    else:
+        # identical costs on every leg: the shortcut may smooth across the waypoints
+        ranges, keep = None, []
+        sm = sm.with_costs(plans[0].fields.node, plans[0].fields.rate)
     traj = smooth_path(pts, sm, min_turn_radius=min_turn_radius, cruise_speed=cruise_speed,
-                       max_accel=max_accel, dt=dt, keep=keep)
+                       max_accel=max_accel, dt=dt, keep=keep, range_maps=ranges)
     plan_time = time.perf_counter() - t0
 
     # safety figures along the flown curve
@@ -222,7 +242,8 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
         "legs_planned": [p.leg.index for p in plans],
         "cost": round(sum(p.cost for p in plans), 3),
     }
-    params = dict(risk_threshold=risk_threshold, agl_m=agl, k_r=k_r, k_l=k_l, k_h=k_h, k_e=k_e, k_t=k_t,
+    params = dict(risk_threshold=risk_threshold, agl_m=agl, cost_form=cost_form, k_r=k_r, k_l=k_l,
+                  k_h=k_h, k_e=k_e, k_t=k_t,
                   discount=discount, slip=slip, cruise_speed_mps=cruise_speed, max_accel_mps2=max_accel,
                   min_turn_radius_m=min_turn_radius, dt_s=dt, ground=ground_src)
 
@@ -277,7 +298,9 @@ def _replay(path, legs, objective_for_leg, ground, alpha, slip, spec):
 
     rp = None
     out = []
+    t_first = None
     for snap in iter_snapshots(path):
+        t_first = snap.t if t_first is None else t_first
         if not np.all(np.isfinite(snap.position)):
             echo(f"plan-local: replay t={snap.t:.2f} s: no vehicle position yet, skipped")
             continue
@@ -293,7 +316,8 @@ def _replay(path, legs, objective_for_leg, ground, alpha, slip, spec):
             where = f", plan changed at ({x:.1f}, {y:.1f}, {z:.1f} m AMSL)"
         elif ev.cells is not None and ev.warm:
             where = ", plan unchanged"
-        echo(f"plan-local: replay t={snap.t:.2f} s leg {ev.leg}: {ev.latency_s * 1e3:.1f} ms "
+        echo(f"plan-local: replay t={snap.t:.2f} s (+{snap.t - t_first:.2f}) leg {ev.leg}: "
+             f"{ev.latency_s * 1e3:.1f} ms "
              f"({'warm' if ev.warm else 'cold'}, {ev.sweeps} sweeps, {ev.updates} updates), cost "
              f"{ev.cost:.1f}{where}{'; ' + ev.note if ev.note else ''}")
         out.append({"t": round(ev.t, 3), "leg": ev.leg, "latency_s": round(ev.latency_s, 5),

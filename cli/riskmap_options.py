@@ -45,7 +45,7 @@ class RiskMapOptions:
     cell: float = 2.0
     corridor: float = 150.0
     bounds: tuple[float, ...] | None = None
-    xi: float = 2.0
+    xi: float = 3.0
     prior: float = 0.5
     prior_curve: tuple[float, float, float] = (0.40, 0.05, 15.0)
     p_clamp: tuple[float, float] = (0.02, 0.98)
@@ -54,6 +54,7 @@ class RiskMapOptions:
     sigma_max: float = 4.0
     z_margin: float = 20.0
     snapshot_every: float = 1.0
+    footprint: bool = False
 
 
 _OPTIONS = [
@@ -86,12 +87,16 @@ _OPTIONS = [
                  show_default=True, help="Skip depth pixels whose standard deviation exceeds this (m)."),
     click.option("--z-margin", type=click.FloatRange(min=0), default=RiskMapOptions.z_margin, show_default=True,
                  help="The altitude axis extends this far (m) above the highest flight altitude."),
+    click.option("--footprint/--no-footprint", default=False, show_default=True,
+                 help="Compare each cell with the depth over its image footprint widened by the pose "
+                      "uncertainty (5 samples, averaged) instead of the centre pixel only: more robust at "
+                      "depth edges, about 3x slower."),
     click.option("--snapshot-every", type=click.FloatRange(min=0), default=RiskMapOptions.snapshot_every,
                  show_default=True,
                  help="Seconds of log time between risk-map snapshots in OUTDIR/riskmap.mcap (0: final only)."),
 ]
 _NAMES = ["cell", "corridor", "bounds", "xi", "prior", "prior_curve", "p_clamp", "r_clamp", "max_range",
-          "sigma_max", "z_margin", "snapshot_every"]
+          "sigma_max", "z_margin", "snapshot_every", "footprint"]
 
 
 def riskmap_options(func):
@@ -185,7 +190,7 @@ def make_riskmap_sink(options: RiskMapOptions, *, route=None, dem_path=None, tra
         prior = options.prior
         prior_desc = f"flat R0 = {options.prior:g} (no DEM)"
     rm = RiskMap(spec, prior, xi=options.xi, p_clamp=options.p_clamp, r_clamp=options.r_clamp,
-                 max_range=options.max_range, sigma_max=options.sigma_max)
+                 max_range=options.max_range, sigma_max=options.sigma_max, footprint=options.footprint)
     tags = {"UAVNAV_PRIOR_MODEL": prior_desc, "UAVNAV_CELL_SIZE_M": f"{spec.cell:g}"}
     return RiskMapSink(rm, outdir, ground=ground, tags=tags, png=png,
                        snapshot_every=options.snapshot_every)

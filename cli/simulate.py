@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import time
 from dataclasses import fields
 from pathlib import Path
@@ -12,6 +14,7 @@ import numpy as np
 
 from uavnav.camera import PinholeCamera, base_to_camera
 from uavnav.errors import InputError
+from uavnav.fileio import atomic_path
 from uavnav.flight import EnuRotations, SensorNoise, Trajectory, simulate_sensors
 from uavnav.geo import LocalFrame, crs_to_lonlat, crs_to_string, lonlat_to_crs
 from uavnav.render import Scene
@@ -21,7 +24,7 @@ from uavnav.terrain import Heightfield, read_dem, sample_heightfield, write_dem
 from uavnav.truth import Truth
 from uavnav.world import World, place_obstacles
 
-from .options import echo, handle_errors, progress
+from .options import echo, handle_errors, png_opt, progress
 
 # The sample world: around La Honda, California (the paper's test site), UTM 10N.
 SAMPLE_CENTER = (-122.2740, 37.3190)
@@ -87,6 +90,12 @@ Sensor noise (1 sigma; change with --noise NAME=VALUE; defaults in brackets):
 """ + _noise_help()
 
 
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
 def _lonlat(ctx, param, value):
     if value is None:
         return None
@@ -114,6 +123,68 @@ def _noise_overrides(ctx, param, values):
         if out[k] < 0:
             raise click.BadParameter(f"{item!r}: noise figures must be >= 0")
     return out
+
+
+def _write_overview(path, truth: Truth, images: np.ndarray, line: np.ndarray) -> None:
+    """Overview figure: hillshade + track + obstacles, and two frames with their true depth."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Polygon
+
+    from uavnav.world import Box
+
+    hf = truth.world.terrain
+    p = truth.T_map_base[:, :3, 3]
+    m = 150.0
+    x0, x1 = p[:, 0].min() - m, p[:, 0].max() + m
+    y0, y1 = p[:, 1].min() - m, p[:, 1].max() + m
+    j0, j1 = max(int((x0 - hf.west) / hf.dx), 0), min(int((x1 - hf.west) / hf.dx) + 1, hf.nx)
+    i0, i1 = max(int((hf.north - y1) / hf.dy), 0), min(int((hf.north - y0) / hf.dy) + 1, hf.ny)
+    z = hf.z[i0:i1, j0:j1].astype(float)
+    gy, gx = np.gradient(z, hf.dy, hf.dx)
+    az, el = np.radians(315.0), np.radians(45.0)
+    shade = (np.clip(np.sin(el) + np.cos(el) * (-gx * np.sin(az) + gy * np.cos(az)), 0, None)
+             / np.sqrt(1 + gx**2 + gy**2))
+    ext = (hf.west + j0 * hf.dx, hf.west + j1 * hf.dx, hf.north - i1 * hf.dy, hf.north - i0 * hf.dy)
+    fig = plt.figure(figsize=(12, 5.4), dpi=80)
+    ax = fig.add_axes([0.04, 0.08, 0.42, 0.86])
+    ax.imshow(z, extent=ext, cmap="terrain", alpha=0.9)
+    ax.imshow(shade, extent=ext, cmap="gray", alpha=0.35)
+    ax.plot(line[:, 0], line[:, 1], "w--", lw=1, label="planned line")
+    ax.plot(p[:, 0], p[:, 1], "r-", lw=2, label="flown track")
+    ax.plot(*p[0, :2], "go", label="start")
+    ax.plot(*p[-1, :2], "bs", label="end")
+    for o in truth.obstacles:
+        if isinstance(o, Box):
+            c, s_ = np.cos(o.yaw), np.sin(o.yaw)
+            corners = np.array([[o.hx, o.hy], [-o.hx, o.hy], [-o.hx, -o.hy], [o.hx, -o.hy]])
+            xy = corners @ np.array([[c, s_], [-s_, c]]) + [o.cx, o.cy]
+            ax.add_patch(Polygon(xy, fc="saddlebrown", ec="k", lw=0.5))
+        else:
+            ax.add_patch(Circle((o.cx, o.cy), max(o.r, 1.0), fc="darkgreen" if o.kind == "tree" else "k",
+                                ec="k", lw=0.5))
+    ax.set_xlim(ext[0], ext[1])
+    ax.set_ylim(ext[2], ext[3])
+    ax.set_title(f"terrain (m AMSL, {truth.crs}) and obstacles", fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.legend(fontsize=7, loc="lower right")
+    for col, k in enumerate((0, len(truth) // 2)):
+        a = fig.add_axes([0.50 + 0.25 * col, 0.52, 0.23, 0.42])
+        a.imshow(images[k], cmap="gray", vmin=0, vmax=255)
+        a.set_title(f"frame {k} (t = {truth.stamps[k] - truth.stamps[0]:.1f} s)", fontsize=9)
+        a.axis("off")
+        b = fig.add_axes([0.50 + 0.25 * col, 0.06, 0.23, 0.42])
+        d = truth.depth(k)
+        vmax = float(np.percentile(d[np.isfinite(d)], 98)) if np.isfinite(d).any() else 1.0
+        im = b.imshow(np.where(np.isfinite(d), d, np.nan), cmap="viridis", vmin=0, vmax=vmax)
+        b.set_title("true depth (m along the optical axis)", fontsize=9)
+        b.axis("off")
+        fig.colorbar(im, ax=b, fraction=0.04, pad=0.02).ax.tick_params(labelsize=7)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
 
 
 def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
@@ -189,6 +260,7 @@ def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
               help="Override a sensor noise figure (repeatable), e.g. --noise gps_white_h=2. "
                    "Names, units and "
                    "defaults: see 'Sensor noise' above.")
+@png_opt
 @click.option("--encoding", type=click.Choice(["ros2", "protobuf"]), default="ros2", show_default=True,
               help="ros2: ROS 2 messages in CDR (ros2msg schemas); protobuf: Foxglove schemas.")
 @click.option("--compressed", type=click.Choice(["none", "jpeg", "png"]), default="none", show_default=True,
@@ -196,7 +268,7 @@ def _crop(hf: Heightfield, xmin, xmax, ymin, ymax) -> Heightfield:
 @handle_errors
 def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only, center, size, cell,
              relief, crs, geoid_offset, agl, speed, turn_sigma, max_frames, rate, width, height, hfov,
-             pitch, buildings, trees, poles, corridor, noise_kv, encoding, compressed) -> None:
+             pitch, buildings, trees, poles, corridor, noise_kv, png, encoding, compressed) -> None:
     t_start = time.perf_counter()
     out = Path(outdir)
     noise = SensorNoise(**{**SensorNoise().as_dict(), **noise_kv})
@@ -213,12 +285,14 @@ def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only
         hf = sample_heightfield(center[0], center[1], size, cell, int(rng_terrain.integers(2**31)),
                                 crs=crs, relief=relief)
         dem_out = out / "dem.tif"
-        write_dem(dem_out, hf, tags={"UAVNAV_SEED": seed, "UAVNAV_GEOID_OFFSET_M": geoid_offset,
-                                     "UAVNAV_SOURCE": "uavnav simulate (procedural fBm + ridged noise)"})
-        echo(f"wrote {dem_out} ({hf.nx}x{hf.ny} cells of {hf.dx:g} m, "
-             f"{hf.z.min():.0f}-{hf.z.max():.0f} m AMSL,"
-             f" {crs_to_string(hf.crs)})")
+        dem_tags = {"UAVNAV_SEED": seed, "UAVNAV_GEOID_OFFSET_M": geoid_offset,
+                    "UAVNAV_SOURCE": "uavnav simulate (procedural fBm + ridged noise)"}
+        echo(f"terrain: {hf.nx}x{hf.ny} cells of {hf.dx:g} m, {hf.z.min():.0f}-{hf.z.max():.0f} m AMSL, "
+             f"{crs_to_string(hf.crs)}")
         if terrain_only:
+            write_dem(dem_out, hf, tags=dem_tags)
+            os.chmod(dem_out, 0o644 & ~_umask())
+            echo(f"wrote {dem_out}")
             return
     if terrain_only:
         raise InputError("--terrain-only writes a procedural DEM; it cannot be combined with --dem")
@@ -311,11 +385,8 @@ def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only
             "speed_mps": speed, "noise": json.dumps(noise.as_dict(), sort_keys=True),
             "truth": f"{name}.truth.npz"}
     log_path = out / f"{name}.mcap"
+    truth_path = out / f"{name}.truth.npz"
     comp = None if compressed == "none" else compressed
-    if encoding == "ros2":
-        write_ros2_log(log_path, inp, compressed=comp, metadata=meta)
-    else:
-        write_protobuf_log(log_path, inp, compressed=comp, metadata=meta)
 
     # -- truth -------------------------------------------------------------------------------
     enu_true = lambda t: origin.map_to_enu(traj.position(t))  # noqa: E731
@@ -329,11 +400,25 @@ def simulate(outdir, name, seed, dem_path, route_path, start, goal, terrain_only
                   extra={"odom_t": EPOCH_S + sens.odom_t, "odom_true": enu_true(sens.odom_t),
                          "gps_t": EPOCH_S + sens.gps_t, "gps_true": enu_true(sens.gps_t),
                          "route_xy": line, "epoch": np.float64(EPOCH_S)})
-    truth_path = out / f"{name}.truth.npz"
-    truth.save(truth_path)
+    # The DEM, the log and the truth appear together or not at all (no stale mix).
+    with contextlib.ExitStack() as stack:
+        tmp_dem = stack.enter_context(atomic_path(dem_out)) if dem_out is not None else None
+        tmp_log = stack.enter_context(atomic_path(log_path))
+        tmp_truth = stack.enter_context(atomic_path(truth_path))
+        if tmp_dem is not None:
+            write_dem(tmp_dem, hf, tags=dem_tags)
+        if encoding == "ros2":
+            write_ros2_log(tmp_log, inp, compressed=comp, metadata=meta)
+        else:
+            write_protobuf_log(tmp_log, inp, compressed=comp, metadata=meta)
+        truth.save(tmp_truth)
 
+    if png:
+        _write_overview(png, truth, images, line)
     hag = traj.height_above_ground(cam_t)
-    files = [p for p in (dem_out, log_path, truth_path) if p is not None]
+    files = [Path(p) for p in (dem_out, log_path, truth_path, png) if p is not None]
+    for p in files:  # temporary files are private (0600); outputs are ordinary files
+        os.chmod(p, 0o644 & ~_umask())
     echo(f"simulated {duration:.1f} s, {traj.speed * duration:.0f} m at {speed:g} m/s, "
          f"{hag.min():.0f}-{hag.max():.0f} m above ground; {len(obstacles)} obstacles "
          f"({sum(o.kind == 'building' for o in obstacles)} buildings, "

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from test_mcaplog import ORIGIN, write_flight
-
 from uavnav.cli.main import cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +58,10 @@ def test_writes_depth_mcap_with_camera_stamps_and_accurate_depth(flight, tmp_pat
     ok = np.isfinite(Z)
     assert ok.mean() > 0.5
     assert np.median(np.abs(Z[ok] - Zt[ok]) / Zt[ok]) < 0.05
-    assert 0.8 < np.mean(np.abs(Z[ok] - Zt[ok]) < 2 * S[ok]) < 0.995
+    # sigma is honest: not over-confident, and not more than ~3x the actual error spread
+    err = np.abs(Z[ok] - Zt[ok])
+    assert np.mean(err < 2 * S[ok]) > 0.85
+    assert np.median(S[ok]) < 3 * 1.4826 * np.median(err)
     assert np.isnan(np.frombuffer(imgs[0][1].data, "<f4")).all()  # first image: no depth yet
     assert (tmp_path / "p.png").stat().st_size > 10_000
     assert "tmerc" in meta["uavnav"]["map_crs"]

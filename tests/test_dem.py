@@ -110,3 +110,15 @@ def test_real_dems(shared_data):
         assert d.dx != d.dy  # 89.98 x 90.02 m pixels
     with Dem(dem / "swiss/davosdorf.tif") as d:
         assert d.crs.to_epsg() == 21781 and not d.reprojected
+
+
+def test_feet_projected_crs_is_planned_in_metres(tmp_path):
+    # NAD83 / California zone 3 (ftUS): horizontal feet -> warped to UTM so cells are metres
+    z = np.full((40, 40), 100.0)
+    p = write_tif(tmp_path / "spft.tif", z, crs="EPSG:2227",
+                  transform=from_origin(6000000, 2000000, 100, 100))
+    with Dem(p) as d:
+        assert d.reprojected and d.crs.to_epsg() == 32610
+        assert d.dx == pytest.approx(100 * 1200 / 3937, rel=0.05)
+    with pytest.raises(InputError, match="projected CRS in metres"):
+        Dem(p, planning_crs="EPSG:4326")

@@ -135,7 +135,8 @@ def base_pose(t: float, speed: float = 8.0, alt: float = 40.0, yaw_rate: float =
 def write_flight(path, *, encoding: str = "ros2", n_frames: int = 12, width: int = 160,
                  height: int = 120, hfov_deg: float = 60.0, compressed: bool = False,
                  image_encoding: str = "mono8", t0: float = 1000.0, shuffle: bool = False,
-                 with_images: bool = True, with_tf: bool = True, chunk_size: int = 1 << 20, odom_noise: float = 0.0,
+                 with_images: bool = True, with_tf: bool = True, chunk_size: int = 1 << 20,
+                 odom_noise: float = 0.0,
                  seed: int = 0) -> dict:
     """Write a synthetic flight log; return its truth (K, stamps, T_enu_cam, depth)."""
     rng = np.random.default_rng(seed)
@@ -196,8 +197,8 @@ def _write_ros2(path, msgs, order, K, Tbc, t0, W, H, compressed, image_encoding,
                                 "uint32 step\nuint8[] data\n", "string format\nuint8[] data\n")
     with open(path, "wb") as fh:
         w = Writer(fh, chunk_size=chunk_size)
-        s_img = w.register_msgdef("sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image",
-                                  cimg if compressed else IMAGE_MSGDEF)
+        img_type = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+        s_img = w.register_msgdef(img_type, cimg if compressed else IMAGE_MSGDEF)
         s_info = w.register_msgdef("sensor_msgs/msg/CameraInfo", CAMERA_INFO_MSGDEF)
         s_odom = w.register_msgdef("nav_msgs/msg/Odometry", ODOM_MSGDEF)
         s_tf = w.register_msgdef("tf2_msgs/msg/TFMessage", TF_MSGDEF)
@@ -242,7 +243,8 @@ def _write_ros2(path, msgs, order, K, Tbc, t0, W, H, compressed, image_encoding,
                         step = 2 * W
                     w.write_message("/camera/image_raw", s_img, {
                         "header": hdr, "height": H, "width": W, "encoding": image_encoding,
-                        "is_bigendian": 0, "step": step, "data": np.ascontiguousarray(data).tobytes()}, ns, ns)
+                        "is_bigendian": 0, "step": step,
+                        "data": np.ascontiguousarray(data).tobytes()}, ns, ns)
             elif kind == "info":
                 P = np.zeros((3, 4))
                 P[:, :3] = K
@@ -292,7 +294,8 @@ def _write_pb(path, msgs, order, K, Tbc, t0, W, H, compressed, lf, chunk_size):
                 if compressed:
                     ok, buf = cv2.imencode(".png", pay)
                     w.write_message("/camera/image", CompressedImage(
-                        timestamp=ts(t0 + t), frame_id="camera_optical", data=buf.tobytes(), format="png"), ns, ns)
+                        timestamp=ts(t0 + t), frame_id="camera_optical", data=buf.tobytes(),
+                        format="png"), ns, ns)
                 else:
                     w.write_message("/camera/image", RawImage(
                         timestamp=ts(t0 + t), frame_id="camera_optical", width=W, height=H, encoding="mono8",
@@ -395,9 +398,10 @@ def test_truncated_log_recovers_complete_messages(tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
     # the library's seeking reader returns nothing for this file
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    with open(cut, "rb") as fh, pytest.raises(Exception):
+    with open(cut, "rb") as fh, pytest.raises((McapError, ValueError, OSError)):
         list(make_reader(fh).iter_messages())
     with open_log(cut) as log:
         inv = log.inventory()
@@ -437,13 +441,13 @@ def test_log_without_images_fails_clearly(tmp_path):
     p = tmp_path / "noimg.mcap"
     write_flight(p, with_images=False)
     with open_log(p) as log, pytest.raises(InputError, match="no image topic found; the log holds: .*/odom"):
-        log.camera
+        _ = log.camera
 
 
 def test_missing_topic_override(flights):
     d, _ = flights
     with open_log(d / "ros2.mcap", image_topic="/nope") as log, pytest.raises(InputError, match="/nope"):
-        log.topics
+        _ = log.topics
 
 
 def test_extrinsic_override_and_missing_tf(tmp_path, flights):
@@ -492,7 +496,7 @@ def test_real_rosbag2_files_are_refused_clearly(shared_data, name):
         inv = log.inventory()
         assert inv.topics and not inv.damage
         with pytest.raises(InputError, match="no image topic found; the log holds: "):
-            log.camera
+            _ = log.camera
     if name == "multiple_files":
         assert inv.messages == sum(t.count for t in inv.topics) == 1324 + 1324 + 529
     if name.startswith("wrong"):
@@ -524,6 +528,35 @@ def test_directory_and_missing_file(tmp_path):
         inv = log.inventory()
         assert "not a readable MCAP" in str(inv.damage[0])
         with pytest.raises(InputError, match="no image topic"):
-            log.camera
+            _ = log.camera
     shutil.rmtree(tmp_path / "empty")
     assert Path(tmp_path).exists()
+
+
+def test_simulator_ros2_and_foxglove_logs_give_the_same_poses(tmp_path):
+    """The simulator's ROS 2 log and its Foxglove-protobuf twin: same stamps, poses, images."""
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).parent / "uavnav"
+    sims = {}
+    for enc in ("ros2", "protobuf"):
+        out = tmp_path / enc
+        p = subprocess.run([str(exe), "simulate", "-o", str(out), "--seed", "3", "--max-frames", "6",
+                            "--encoding", enc], capture_output=True, text=True)
+        if p.returncode != 0:
+            pytest.skip(f"uavnav simulate unavailable: {p.stderr.strip()[-200:]}")
+        sims[enc] = out / "flight.mcap"
+    st_r, T_r, im_r, log_r = _poses(sims["ros2"])
+    st_p, T_p, im_p, log_p = _poses(sims["protobuf"])
+    assert len(st_r) == 6
+    np.testing.assert_allclose(st_r, st_p, atol=1e-9)
+    np.testing.assert_allclose(T_r, T_p, atol=1e-6)
+    np.testing.assert_array_equal(im_r, im_p)
+    np.testing.assert_allclose(log_r.camera.K, log_p.camera.K)
+    assert log_r.origin_geodetic == pytest.approx(log_p.origin_geodetic, abs=1e-9)
+    from uavnav.truth import Truth
+
+    truth = Truth.load(sims["ros2"].with_suffix(".truth.npz"))
+    # the logged (noisy, drifting) camera poses are the true ones within the odometry error
+    assert np.max(np.abs(T_r[:, :3, 3] - truth.T_enu_cam[:6, :3, 3])) < 0.5

@@ -8,8 +8,8 @@ import rasterio
 from click.testing import CliRunner
 from rasterio.transform import from_origin
 from test_dem import write_tif
-
 from uavnav.cli.main import cli
+
 from uavnav.dem import FOOT
 from uavnav.geo import crs_to_lonlat
 from uavnav.route import read_route
@@ -73,7 +73,8 @@ def test_end_to_end_outputs(dem_tif, tmp_path):
 
 def test_leading_minus_both_forms_and_dem_coords(dem_tif, tmp_path):
     a = run([dem_tif, "--start", lonlat(20, 10), "--goal", lonlat(140, 170), "-o", tmp_path / "a.geojson"])
-    b = run([dem_tif, f"--start={lonlat(20, 10)}", f"--goal={lonlat(140, 170)}", "-o", tmp_path / "b.geojson"])
+    b = run([dem_tif, f"--start={lonlat(20, 10)}", f"--goal={lonlat(140, 170)}",
+             "-o", tmp_path / "b.geojson"])
     assert a.exit_code == 0 and b.exit_code == 0, a.output + b.output
     ra, rb = read_route(tmp_path / "a.geojson"), read_route(tmp_path / "b.geojson")
     np.testing.assert_allclose(ra.xy, rb.xy)
@@ -129,7 +130,8 @@ def test_every_error_path_is_one_line_and_leaves_no_file(tmp_path, dem_tif):
     out.mkdir()
     (out / "keep.geojson").write_text("old")
     for name, (args, needle) in _error_cases(tmp_path, dem_tif).items():
-        res = run([*args, "-o", out / "route.geojson", "--qgc-plan", out / "route.plan", "--png", out / "r.png"])
+        res = run([*args, "-o", out / "route.geojson", "--qgc-plan", out / "route.plan",
+                   "--png", out / "r.png"])
         assert res.exit_code != 0, name
         msg = res.stderr.strip().splitlines()
         assert len(msg) == 1 and msg[0].startswith("Error:"), (name, res.stderr)
@@ -157,6 +159,7 @@ def _valid_ends(path, fr=((0.3, 0.25), (0.7, 0.8))):
 REAL = [
     ("lahonda/lahonda_srtm3_utm10n_90m.tif", []),
     ("lahonda/lahonda_srtm3_crop_wgs84.tif", []),
+    ("lahonda/N37W123.hgt", []),
     ("edge/sanfranciscos.dem", []),
     ("edge/cadastre2.tif", []),
     ("swiss/davosdorf.tif", []),
@@ -185,18 +188,20 @@ def test_real_dems_plan_or_refuse(shared_data, tmp_path, name, extra):
     assert np.all((terrain >= zmin - 1) & (terrain <= zmax + 1))
     assert np.all(r.alt_amsl >= terrain + 30 - 0.01) and np.all(r.alt_amsl <= zmax + 30 + 1)
     assert min(w["min_clearance_m"] for w in r.waypoint_props[:-1]) >= 30 - 0.01
-    if "wgs84" in name:
+    if "wgs84" in name or name.endswith(".hgt"):
         assert "planning in EPSG:32610" in res.stderr
 
 
 def test_feet_override_changes_altitudes(shared_data, tmp_path):
     path = shared_data / "dem/edge/sanfranciscos.dem"
     (s, g), _ = _valid_ends(path)
-    base = [path, "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--coords-crs", "dem", "--agl", "0"]
+    base = [path, "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--coords-crs", "dem",
+            "--agl", "0"]
     assert run([*base, "-o", tmp_path / "ft.geojson"]).exit_code == 0
     assert run([*base, "--z-units", "m", "--weights", "1,0,0", "--climb-weight", "0",
                 "-o", tmp_path / "m.geojson"]).exit_code == 0
-    assert run([*base, "--weights", "1,0,0", "--climb-weight", "0", "-o", tmp_path / "f2.geojson"]).exit_code == 0
+    res = run([*base, "--weights", "1,0,0", "--climb-weight", "0", "-o", tmp_path / "f2.geojson"])
+    assert res.exit_code == 0
     rf, rm = read_route(tmp_path / "f2.geojson"), read_route(tmp_path / "m.geojson")
     # same planar route (planar distance only); altitudes scale by exactly one foot
     np.testing.assert_allclose(rf.xy, rm.xy)
@@ -214,8 +219,18 @@ def test_rotated_geotransform_is_warped(tmp_path):
     from affine import Affine
 
     z = hills(80, 80)
-    t = from_origin(X0, Y0, 30, 30) * Affine.rotation(20)
+    t = from_origin(X0, Y0, 30, 30) @ Affine.rotation(20)
     p = write_tif(tmp_path / "rot.tif", z, transform=t)
     res = run([p, "--start", lonlat(30, 20), "--goal", lonlat(60, 60), "-o", tmp_path / "r.geojson"])
     assert res.exit_code == 0, res.output
     assert "rotated" in res.stderr
+
+
+def test_failed_late_write_removes_this_runs_outputs(dem_tif, tmp_path):
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("x")
+    out = tmp_path / "o"
+    res = run([dem_tif, "--start", lonlat(20, 10), "--goal", lonlat(140, 170), "-o", out / "route.geojson",
+               "--png", out / "r.png", "--qgc-plan", out / "r.plan", "--wpl", blocker / "r.waypoints"])
+    assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
+    assert not any(out.iterdir())

@@ -148,3 +148,42 @@ def test_help_names_units_and_frames():
     assert res.exit_code == 0
     for word in ("m AMSL", "m/s", "planning CRS", "--replay", "--slip", "--risk-threshold"):
         assert word in res.output
+
+
+def test_plan_local_on_the_samples_with_a_real_riskmap_mcap(tmp_path, samples):
+    """Risk map fused from the simulator's true depth through RiskMapSink, then plan + --replay;
+    the local path must cross no truly occupied cell."""
+    from uavnav.riskmap import RiskMap, prior_from_dem
+    from uavnav.riskmap_io import RiskMapSink
+    from uavnav.truth import Truth
+
+    tr = Truth.load(samples / "flight.truth.npz")
+    pos = tr.T_map_base[:, :3, 3]
+    wps = pos[[0, len(pos) // 2, -1]]
+    lo, hi = pos[:, :2].min(axis=0) - 40, pos[:, :2].max(axis=0) + 40
+    cell = 2.5
+    zb = float(np.floor(pos[:, 2].min() - 45))
+    spec = GridSpec(tr.crs, float(lo[0]), float(hi[1]), zb, cell, int((hi[0] - lo[0]) // cell),
+                    int((hi[1] - lo[1]) // cell), 32)
+    X, Y = np.meshgrid(spec.x_centers(), spec.y_centers())
+    ground = tr.ground(X, Y).astype(np.float32)
+    with RiskMapSink(RiskMap(spec, prior_from_dem(spec, ground)), tmp_path, ground=ground,
+                     snapshot_every=3.0) as sink:
+        for i in range(0, len(tr), 3):
+            d = tr.depth(i).astype(np.float32)
+            d[~np.isfinite(d)] = np.nan
+            sink.update(float(tr.stamps[i]), d, (0.03 * d) ** 2, tr.K, tr.T_map_cam[i])
+    write_route(tmp_path / "route.geojson", Route(crs=tr.crs, xy=wps[:, :2], alt_amsl=wps[:, 2]))
+    res = run([tmp_path / "riskmap.tif", "--route", tmp_path / "route.geojson",
+               "-o", tmp_path / "local.geojson", "--csv", tmp_path / "local.csv",
+               "--png", tmp_path / "local.png", "--agl", "25",
+               "--replay", tmp_path / "riskmap.mcap"])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("replay t=") >= 3
+    doc = json.loads((tmp_path / "local.geojson").read_text())
+    p = next(f for f in doc["features"] if f["properties"]["kind"] == "path")["properties"]
+    xyz = np.column_stack([p["x"], p["y"], p["alt_amsl_m"]])
+    terrain, obstacle = tr.occupancy(spec, supersample=4)
+    kij = spec.world_to_index(xyz)
+    assert spec.contains_index(kij).all()
+    assert not ((terrain + obstacle)[tuple(kij.T)] > 0).any()

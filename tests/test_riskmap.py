@@ -338,3 +338,69 @@ def test_grid_extent_helpers():
         make_grid("EPSG:32610", (0, 0, 1e5, 1e5), (0, 200), 1.0)
     with pytest.raises(InputError):
         RiskMap(spec, 1.0)
+
+
+def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
+    """Per-cell twin of the footprint mode: 5 unscented samples of the projection, p averaged."""
+    spec = rm.spec
+    l = rm.logodds.astype(np.float64).copy()
+    Tinv = np.linalg.inv(T)
+    R = T[:3, :3]
+    P, A = R.T @ cov[:3, :3] @ R, R.T @ cov[3:, 3:] @ R
+    h, w = depth.shape
+    lmin, lmax = logit(np.array(rm.r_clamp))
+    cvar = spec.cell**2 / 12
+    offsets = [(0, 0, 1 / 3)] + [(du, dv, 1 / 6) for du, dv in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+    for k in range(spec.nz):
+        for i in range(spec.ny):
+            for j in range(spec.nx):
+                pc = Tinv[:3, :3] @ spec.index_to_world([k, i, j]) + Tinv[:3, 3]
+                if not (rm.min_range < pc[2] < rm.max_range):
+                    continue
+                uc = K[0, 0] * pc[0] / pc[2] + K[0, 2]
+                vc = K[1, 1] * pc[1] / pc[2] + K[1, 2]
+                if not (0 <= np.floor(uc + 0.5) < w and 0 <= np.floor(vc + 0.5) < h):
+                    continue
+                r2 = pc @ pc
+                along = pc @ P @ pc / r2
+                var_lat = cvar + 0.5 * (np.trace(P) - along) + 0.5 * (np.trace(A) * r2 - pc @ A @ pc)
+                a_px = np.sqrt(3 * var_lat) * K[0, 0] / pc[2]
+                r0 = rm.prior[k, i, j]
+                ps, ws, n_used, n_hidden = 0.0, 0.0, 0, 0
+                for du, dv, wq in offsets:
+                    ui, vi = int(np.floor(uc + a_px * du + 0.5)), int(np.floor(vc + a_px * dv + 0.5))
+                    if not (0 <= ui < w and 0 <= vi < h):
+                        continue
+                    d, dvar = depth[vi, ui], var[vi, ui]
+                    if not (d > 0) or not np.isfinite(dvar):
+                        continue
+                    sig = np.sqrt(dvar + cvar + along)
+                    if sig > rm.sigma_max or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell:
+                        continue
+                    n_used += 1
+                    s = pc[2] - d
+                    n_hidden += s > 6 * np.sqrt(sig**2 + rm.xi**2)
+                    ps += wq * float(sensor_model(s, sig, rm.xi, r0))
+                    ws += wq
+                if ws < 0.5 or n_hidden == n_used:
+                    continue
+                p = np.clip(ps / ws, *rm.p_clamp)
+                l0 = logit(r0)
+                l[k, i, j] = np.clip(l[k, i, j] + logit(p) - l0, min(lmin, l0), max(lmax, l0))
+    return l
+
+
+def test_footprint_mode_matches_per_cell_brute_force():
+    spec = cell_grid(-10.0, -20.0, 0.0, 30, 24, 12)
+    rng = np.random.default_rng(2)
+    prior = rng.uniform(0.1, 0.6, spec.shape).astype(np.float32)
+    rm = RiskMap(spec, prior, xi=2.5, max_range=60.0, footprint=True)
+    T = look_at((-6.0, -15.0, 18.0), (30.0, 10.0, 2.0))
+    depth = render_depth(T, [(20.0, 0.0, 0.0, 26.0, 6.0, 12.0)], ground_z=1.0)
+    var = (0.05 + 0.002 * np.nan_to_num(depth, posinf=0) ** 2).astype(np.float32)
+    depth[100:120, 50:90] = np.nan
+    cov = np.diag([0.3, 0.2, 0.1, 1e-4, 2e-4, 3e-4])
+    ref = brute_force_footprint(rm, depth, var, K_TEST, T, cov)
+    st = rm.update(depth, var, K_TEST, T, pose_sigma=cov)
+    assert st.cells_changed > 500
+    np.testing.assert_allclose(rm.logodds, ref, atol=2e-4)

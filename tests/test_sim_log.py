@@ -269,8 +269,10 @@ def test_route_file_and_bad_inputs(sim, tmp_path):
     write_route(tmp_path / "r.geojson", Route(truth.crs, xy, np.array([120.0, 120.0, 120.0])))
     res = run(["-o", str(tmp_path / "r"), "--dem", str(sim / "dem.tif"),
                "--route", str(tmp_path / "r.geojson"),
-               "--width", "32", "--height", "24", "--max-frames", "5", "--agl", "20"])
+               "--width", "32", "--height", "24", "--max-frames", "5", "--agl", "20",
+               "--png", str(tmp_path / "r" / "overview.png")])
     assert res.exit_code == 0, res.output
+    assert (tmp_path / "r" / "overview.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     tr = Truth.load(tmp_path / "r" / "flight.truth.npz")
     np.testing.assert_allclose(tr.T_map_base[0, :2, 3], xy[0], atol=1e-6)  # starts at the first waypoint
     hag = tr.T_map_base[:, 2, 3] - tr.ground(tr.T_map_base[:, 0, 3], tr.T_map_base[:, 1, 3])
@@ -283,3 +285,75 @@ def test_route_file_and_bad_inputs(sim, tmp_path):
         assert res.exit_code != 0, bad
         assert "Traceback" not in res.output
     assert not (tmp_path / "bad" / "flight.mcap").exists()
+
+
+def test_shipped_samples_match_their_readme(samples):
+    truth = Truth.load(samples / "flight.truth.npz")
+    readme = (samples / "README.md").read_text()
+    assert START in readme and GOAL in readme and "N = -32.0 m" in readme
+    with open(samples / "flight.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()}
+    assert set(counts) == set(EXPECTED)
+    assert counts["/camera/image_raw"] == len(truth) and f"| {len(truth)} | 10 Hz |" in readme
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    # The flight starts at START and its odometry origin is START on the ground.
+    from uavnav.geo import crs_to_lonlat
+
+    lon, lat = crs_to_lonlat(truth.crs, *truth.T_map_base[0, :2, 3])
+    slon, slat = (float(v) for v in START.split(","))
+    assert (float(lon[0]), float(lat[0])) == pytest.approx((slon, slat), abs=1e-9)
+    assert truth.geoid_offset == -32.0 and truth.crs == "EPSG:32610"
+    np.testing.assert_array_equal(read_dem(samples / "dem.tif").z, truth.world.terrain.z)
+    d = truth.depth(0)
+    assert d.shape == (240, 320) and np.isfinite(d).mean() > 0.5
+
+
+@pytest.mark.slow
+def test_make_samples_is_reproducible(samples, tmp_path):
+    """`make samples` (uavnav simulate --seed 7 -o samples) regenerates the shipped bytes."""
+    res = run(["--seed", "7", "-o", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    for f in ("dem.tif", "flight.mcap", "flight.truth.npz"):
+        assert sha(samples / f) == sha(tmp_path / f), f
+
+
+def test_image_cdr_layout_by_hand(sim):
+    """Decode one Image message without mcap_ros2 (an independent check of the CDR bytes)."""
+    import struct
+
+    with open(sim / "flight.mcap", "rb") as fh:
+        _, _, msg = next(make_reader(fh).iter_messages(topics=["/camera/image_raw"]))
+    b = msg.data
+    assert b[:4] == b"\x00\x01\x00\x00"  # CDR little endian, no options
+    o = 4
+
+    def u32():
+        nonlocal o
+        o = (o - 4 + 3) // 4 * 4 + 4  # align to 4 from the start of the payload
+        v = struct.unpack_from("<I", b, o)[0]
+        o += 4
+        return v
+
+    def string():
+        nonlocal o
+        n = u32()
+        s = b[o:o + n - 1].decode()
+        o += n
+        return s
+
+    sec, nsec = u32(), u32()
+    assert sec * 1_000_000_000 + nsec == msg.log_time
+    assert string() == "camera_optical"
+    h, w = u32(), u32()
+    assert (h, w) == (48, 64)
+    assert string() == "mono8"
+    assert b[o] == 0  # is_bigendian
+    o += 1
+    assert u32() == 64  # step
+    n = u32()
+    assert n == 64 * 48 and len(b) == o + n
+    img = np.frombuffer(b[o:o + n], np.uint8).reshape(48, 64)
+    truth = Truth.load(sim / "flight.truth.npz")
+    rad = truth.scene.render(truth.camera, truth.T_map_cam[0]).radiance
+    assert np.abs(img - rad).mean() < 3.0

@@ -230,3 +230,18 @@ def test_obstacle_occupancy_of_aligned_box_and_cylinder():
     _, o2 = w2.occupancy(spec2, supersample=8)
     vol = o2.sum() * 1.0
     assert vol == pytest.approx(np.pi * 9.0 * 6.0, rel=0.02)
+
+
+def test_obstacle_texture_is_anchored_whatever_the_culling():
+    # The same cylinder B seen from the same pose must look the same whether the other
+    # obstacle A is culled (behind the camera) or kept (ahead, outside the view).
+    eye = np.array([W0 + 500.0, N0 - 500.0, 20.0])
+    T = look_at(eye, eye + np.array([0.0, 1.0, -0.2]))
+    b = Cylinder(W0 + 500.0, N0 - 470.0, 3.0, -1.0, 30.0)
+    behind = Cylinder(W0 + 500.0, N0 - 700.0, 2.0, -1.0, 10.0)
+    aside = Cylinder(W0 + 900.0, N0 - 300.0, 2.0, -1.0, 10.0)
+    r1 = Scene(plane_world(c=0.0, obstacles=[behind, b])).render(CAM, T, shade=True)
+    r2 = Scene(plane_world(c=0.0, obstacles=[aside, b])).render(CAM, T, shade=True)
+    on_b = r1.kind == CYLINDER
+    assert on_b.sum() > 200 and np.array_equal(on_b, r2.kind == CYLINDER)
+    np.testing.assert_array_equal(r1.radiance, r2.radiance)

@@ -185,19 +185,20 @@ def test_cells_above_threshold_never_entered():
         assert steps.max() == 1 and (steps.sum(axis=1) > 0).all()  # 26-neighbour moves
 
 
-def test_altitude_term_holds_preferred_height_over_flat_ground():
+@pytest.mark.parametrize("per", ["metre", "cell"])
+def test_altitude_term_holds_preferred_height_over_flat_ground(per):
     shape = (20, 5, 60)
     spec = spec_for(shape, cell=5.0, z_bottom=100.0)
     ground = np.full(shape[1:], 100.0)  # flat terrain at 100 m AMSL
     risk = np.full(shape, 0.1)
     ctx = T.PlanContext(risk, spec, ground)
     start, goal = (13, 2, 1), (13, 2, 58)  # 67.5 m above ground; preferred 32.5 m
-    f = T.tactical_objective(agl=32.5, k_h=0.5).fields(ctx)
+    f = T.tactical_objective(agl=32.5, k_h=0.5, per=per).fields(ctx)
     cells = T.solve(f, spec.cell, goal).path_from(start)
     hag = spec.z_centers()[cells[:, 0]] - 100.0
     mid = hag[len(hag) // 4: 3 * len(hag) // 4]
     assert np.all(np.abs(mid - 32.5) <= 0.5 * spec.cell)
-    flat = T.tactical_objective(agl=32.5, k_h=0.0).fields(ctx)
+    flat = T.tactical_objective(agl=32.5, k_h=0.0, per=per).fields(ctx)
     cells0 = T.solve(flat, spec.cell, goal).path_from(start)
     assert np.all(cells0[:, 0] == 13)  # without the term the path stays at the start altitude
 
@@ -308,3 +309,35 @@ def test_legs_are_clipped_to_the_map_and_say_so():
     assert any("end clipped" in n for n in legs[0].notes)
     assert legs[1].start_cell[0] < 0 and "outside" in legs[1].notes[0]
     assert any("clamped" in n for n in legs[2].notes)
+
+
+def test_exploration_gain_attracts_the_path_to_unexplored_cells():
+    shape = (3, 11, 21)
+    spec = spec_for(shape, cell=2.0)
+    risk = np.full(shape, 0.2)
+    risk[:, 5, 3:18] = 0.95  # a long wall between two equal corridors
+    risk[:, 6:, 3:18] = 0.5  # the southern corridor is unexplored (R = 0.5)
+    ctx = T.PlanContext(risk, spec, np.zeros(shape[1:]))
+    start, goal = (1, 5, 1), (1, 5, 19)
+    south = []
+    for k_e in (0.0, 1.0):
+        f = T.tactical_objective(k_r=1.0, k_h=0.0, k_e=k_e).fields(ctx)
+        cells = T.solve(f, spec.cell, goal).path_from(start)
+        south.append(np.mean(cells[:, 1] > 5))
+    assert south[0] == 0.0 and south[1] > 0.5
+
+
+def test_leg_distance_term_pulls_the_path_onto_the_strategic_leg():
+    shape = (9, 5, 30)
+    spec = spec_for(shape, cell=2.0)
+    risk = np.full(shape, 0.1)
+    risk[:5, :, 14:16] = 0.95  # a low wall: over it (on the leg) or higher (shorter in cost)
+    ctx = T.PlanContext(risk, spec, np.zeros(shape[1:]))
+    a, b = spec.index_to_world((2, 2, 1)), spec.index_to_world((2, 2, 28))
+    dist = []
+    for k_t in (0.0, 2.0):
+        f = T.tactical_objective(k_h=0.0, k_t=k_t, leg=(a, b)).fields(ctx)
+        cells = T.solve(f, spec.cell, (2, 2, 28)).path_from((2, 2, 1))
+        d = T.LegDistanceObjective(a, b).value(ctx)[tuple(cells.T)]
+        dist.append(d.mean())
+    assert dist[1] < dist[0]

@@ -109,3 +109,23 @@ def test_corners_that_cannot_be_rounded_become_stops():
     assert curv.max() <= 1 / 20.0
     geom2, curv2, stops2 = fillet(V, 3.0, sm)
     assert stops2 == [] and discrete_curvature(geom2).max() <= (1 + 1e-6) / 3.0
+
+
+def test_traverse_gives_exact_lengths_per_cell():
+    from uavnav.trajectory import traverse
+
+    spec = spec_for((10, 10, 10), cell=2.0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        p0 = spec.index_to_world(rng.uniform(0, 9, 3) - 0.5)
+        p1 = spec.index_to_world(rng.uniform(0, 9, 3) - 0.5)
+        kij, length = traverse(spec, p0, p1)
+        assert length.sum() == pytest.approx(np.linalg.norm(p1 - p0), rel=1e-12)
+        assert np.all(np.abs(np.diff(kij, axis=0)).sum(axis=1) == 1)  # face-adjacent, in order
+        # dense sampling agrees on the length inside each cell
+        t = (np.arange(40000) + 0.5) / 40000
+        pts = p0 + t[:, None] * (p1 - p0)
+        cells, counts = np.unique(spec.world_to_index(pts), axis=0, return_counts=True)
+        dense = dict(zip(map(tuple, cells), counts * np.linalg.norm(p1 - p0) / len(t), strict=True))
+        for c, ln in zip(map(tuple, kij), length, strict=True):
+            assert dense[c] == pytest.approx(ln, abs=2e-3)

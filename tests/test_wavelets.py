@@ -56,7 +56,8 @@ def test_details_vanish_on_cubics():
         # away from the periodic wrap the detail coefficients vanish
         assert np.abs(d[8:-8, 8:-8]).max() < 1e-9 * np.abs(f).max()
     g = f + 0.01 * x**4
-    assert max(np.abs(d[8:-8, 8:-8]).max() for d in pywt.wavedec2(g, w, mode="periodization", level=1)[1]) > 1e-6
+    dg = pywt.wavedec2(g, w, mode="periodization", level=1)[1]
+    assert max(np.abs(d[8:-8, 8:-8]).max() for d in dg) > 1e-6
 
 
 def test_synthesis_filter_is_interpolating():

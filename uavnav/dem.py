@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import rasterio
+from rasterio._err import CPLE_BaseError
 from rasterio.crs import CRS
 from rasterio.enums import MaskFlags, Resampling
 from rasterio.errors import CRSError, RasterioError
@@ -55,6 +56,14 @@ def utm_crs_for(lon: float, lat: float) -> CRS:
     """The WGS 84 / UTM zone CRS containing (lon, lat) degrees (EPSG:326zz north, 327zz south)."""
     zone = int(math.floor((lon + 180.0) / 6.0)) % 60 + 1
     return CRS.from_epsg((32600 if lat >= 0 else 32700) + zone)
+
+
+def _metres_per_unit(crs: CRS) -> float:
+    """Metres per horizontal unit of a projected CRS (NaN if it has no linear unit)."""
+    try:
+        return float(crs.linear_units_factor[1])
+    except (CRSError, ValueError, TypeError):
+        return float("nan")
 
 
 def _usable_crs(crs: CRS | None) -> bool:
@@ -152,8 +161,14 @@ class Dem:
         t = src.transform
         rotated = t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0
         if planning_crs is not None:
-            crs = CRS.from_user_input(planning_crs)
-        elif src_crs.is_geographic:
+            try:
+                crs = CRS.from_user_input(planning_crs)
+            except CRSError as exc:
+                raise InputError(f"--planning-crs {planning_crs!r} is not a CRS: {exc}") from None
+            if not crs.is_projected or _metres_per_unit(crs) != 1.0:
+                raise InputError(f"--planning-crs must be a projected CRS in metres, got {planning_crs}")
+        elif src_crs.is_geographic or _metres_per_unit(src_crs) != 1.0:
+            # geographic, or projected in feet etc.: plan in the UTM zone (metre cells)
             b = src.bounds
             lon, lat = rio_transform(src_crs, CRS.from_epsg(4326), [(b.left + b.right) / 2],
                                      [(b.top + b.bottom) / 2])
@@ -175,10 +190,6 @@ class Dem:
         self.transform = tt
         self.height, self.width = self._ds.height, self._ds.width
         self.dx, self.dy = abs(tt.a), abs(tt.e)
-        if crs.linear_units_factor[1] != 1.0:
-            # Planning CRSs in feet etc.: cell sizes must be metres for the cost.
-            f = crs.linear_units_factor[1]
-            self.dx, self.dy = self.dx * f, self.dy * f
 
     # -- context manager -------------------------------------------------------------------
     def __enter__(self) -> Dem:
@@ -260,5 +271,13 @@ class Dem:
                 raise InputError(f"--coords-crs {coords_crs!r} is not a CRS: {exc}") from None
         if src == self.crs:
             return x, y
-        xs, ys = rio_transform(src, self.crs, x.tolist(), y.tolist())
-        return np.asarray(xs), np.asarray(ys)
+        try:
+            xs, ys = rio_transform(src, self.crs, x.tolist(), y.tolist())
+        except (RasterioError, CPLE_BaseError) as exc:
+            raise InputError(f"cannot transform {list(zip(x, y, strict=True))} from {coords_crs} to the "
+                             f"planning CRS: {exc}") from None
+        xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+        if not np.all(np.isfinite(xs) & np.isfinite(ys)):
+            raise InputError(f"points {list(zip(x, y, strict=True))} ({coords_crs}) have no position in the "
+                             "planning CRS (check the LON,LAT order and --coords-crs)")
+        return xs, ys

@@ -88,6 +88,11 @@ def _blur(a: np.ndarray, kernel: np.ndarray = _K5) -> np.ndarray:
     return cv2.sepFilter2D(a, cv2.CV_32F, kernel, kernel, borderType=cv2.BORDER_REPLICATE)
 
 
+def _blur64(a: np.ndarray) -> np.ndarray:
+    return cv2.sepFilter2D(a, cv2.CV_64F, _K5.astype(np.float64), _K5.astype(np.float64),
+                           borderType=cv2.BORDER_REPLICATE)
+
+
 def gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Scharr derivatives in grey levels per pixel, float32."""
     im = np.asarray(image, np.float32)
@@ -321,9 +326,16 @@ class DirectSolver:
             # final measurement at the finest level: sandwich variance and Birge ratio
             with np.errstate(divide="ignore", invalid="ignore"):
                 var = _blur(jj, _K5SQ) / (den * den)
-                r_post = r + J * (rho_new - rho)
-                chi2 = _blur(np.where(ok, r_post * r_post / n, 0).astype(np.float32)) / \
-                    np.maximum(_blur(ok.astype(np.float32)), 1e-3)
+                # windowed residual of the centre's hypothesis rho_i (not of each pixel's own
+                # estimate): sum w (q_j + J_j rho_i)^2 / n_j at the optimum, with
+                # q = r - J rho_c, is S_qq - num^2 / den; it is large where the window
+                # straddles two surfaces (occlusion boundaries) or brightness constancy fails.
+                q = (r - J * rho).astype(np.float64)
+                d64 = _blur64(J.astype(np.float64) * Jn)
+                n64 = _blur64(-q * Jn)
+                s_qq = _blur64(q * q / n)
+                chi2 = (np.maximum(s_qq - n64 * n64 / d64, 0.0) /
+                        np.maximum(_blur(ok.astype(np.float32)), 1e-3)).astype(np.float32)
                 chi2 /= np.float32(1.0 - float(_K5SQ.sum()) ** 2)
             var = var * np.maximum(chi2, 1.0) * np.float32(p["var_scale"])
             good = (den > p["min_information"]) & np.isfinite(rho_new) & np.isfinite(var)
@@ -362,19 +374,22 @@ class DepthResult:
 
 DEFAULTS = dict(
     n_levels=4,            # pyramid levels (finest included)
-    iterations=(2, 2, 3, 4),  # Gauss-Newton iterations per level, finest first
+    iterations=(1, 2, 2, 3),  # Gauss-Newton iterations per level, finest first
     sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
     sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
-    var_scale=1.0,         # extra factor for correlated residuals (1 = none)
+    var_scale=1.5,         # correlated residuals (interpolation, pyramid blur); set on simulator truth
     damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
     min_information=1e-9,  # minimum window information (1/rho^2 units)
     depth_min=2.0,         # m; rho_max = 1/depth_min
     sweep_candidates=16,   # plane-sweep hypotheses at the coarsest level
     sweep_pixels=6.0,      # sweep range in coarsest-level pixels of parallax
     smooth_coarse=True,
+    init_from_prior=False,  # True: start the coarsest level from the prediction (the
+                            # measurement then leans on the state it is fused with)
     motion_sigma=(0.02, 0.0005),  # frame-to-frame relative motion error: m, rad (1 sigma)
     process_noise=0.01,    # relative inflation of rho per frame (predict)
     process_var=0.02,      # extra relative variance inflation per frame (fraction of p)
+    hole_sigma=0.05,       # relative sigma added to splat-hole pixels (predict)
     gate=0.5,              # minimum inlier posterior to fuse a measurement
     min_inliers=2,         # measurements fused before a pixel is reported
     max_rel_sigma=0.5,     # report only where sigma_rho / rho < this
@@ -402,6 +417,7 @@ class DepthEstimator:
         if self.K.shape != (3, 3) or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
             raise ValueError("K must be a (3, 3) intrinsic matrix with positive focal lengths")
         self.width, self.height = int(width), int(height)
+        self._fc = tuple(float(v) for v in (self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]))
         self.params = dict(DEFAULTS, **params)
         self.params["rho_max"] = 1.0 / float(self.params["depth_min"])
         self._prev = None          # (pyramid, gradients, T_world_cam)
@@ -435,8 +451,9 @@ class DepthEstimator:
         Xz = R[2][0] * x + R[2][1] * y + R[2][2] + rho_s * T[2]
         rho1, jac = predict_inverse_depth(rho_s, R, T, x, y)
         with np.errstate(divide="ignore", invalid="ignore"):
-            u1 = np.rint(self.K[0, 0] * Xx / Xz + self.K[0, 2])
-            v1 = np.rint(self.K[1, 1] * Xy / Xz + self.K[1, 2])
+            fx, fy, cx, cy = self._fc
+            u1 = np.rint(fx * Xx / Xz + cx)
+            v1 = np.rint(fy * Xy / Xz + cy)
         ok &= (Xz > 1e-6) & (u1 >= 0) & (u1 < W) & (v1 >= 0) & (v1 < H) & (rho1 > 0)
         src = np.flatnonzero(ok)
         tgt = (v1.ravel()[src] * W + u1.ravel()[src]).astype(np.int64)
@@ -446,9 +463,10 @@ class DepthEstimator:
         np.maximum.at(buf, tgt, key)
         buf = buf.reshape(H, W)
         holes = buf < 0
-        if holes.any():  # one-pixel holes from magnification: take the neighbour's value
-            dil = cv2.dilate(buf, np.ones((3, 3), np.uint8))
+        if holes.any():  # one-pixel holes from magnification: seed from a neighbour, then
+            dil = cv2.dilate(buf, np.ones((3, 3), np.uint8))  # resampled exactly below
             buf = np.where(holes, dil, buf)
+        holes &= buf >= 0
         have = buf >= 0
         s = np.mod(buf[have], 2.0**21).astype(np.int64)
         pq = self.params
@@ -462,15 +480,17 @@ class DepthEstimator:
                      + (pq["process_noise"] * r1) ** 2)
         a_p[have] = a.ravel()[s]
         b_p[have] = b.ravel()[s]
-        return self._refine_prediction(R, T, rho_p, p_p, a_p, b_p)
+        return self._refine_prediction(R, T, rho_p, p_p, a_p, b_p, holes)
 
-    def _refine_prediction(self, R, T, rho_p, p_p, a_p, b_p):
+    def _refine_prediction(self, R, T, rho_p, p_p, a_p, b_p, holes):
         """Remove the splat's rounding: resample the previous state at the exact source.
 
         With the splatted rho' each new pixel x1 maps back to x0 = pi(R^T x1 - rho' R^T T);
         the previous rho and p are sampled there bilinearly and pushed through the MKS
         predict again. Where the bilinear sample mixes surfaces (it disagrees with the
-        z-buffered value by more than 5 %), the splatted value is kept.
+        z-buffered value by more than 5 %), the splatted value is kept, except in the
+        splat's holes: their seed came from a neighbour (the nearest surface), and keeping
+        it would grow near surfaces into far ones frame after frame.
         """
         rho, p, _a, _b = self._state
         x, y = self._x, self._y
@@ -483,18 +503,23 @@ class DepthEstimator:
         with np.errstate(divide="ignore", invalid="ignore"):
             x0 = ax / az
             y0 = ay / az
-        u0 = (self.K[0, 0] * x0 + self.K[0, 2]).astype(np.float32)
-        v0 = (self.K[1, 1] * y0 + self.K[1, 2]).astype(np.float32)
+        fx, fy, cx, cy = self._fc
+        u0 = (fx * x0 + cx).astype(np.float32)
+        v0 = (fy * y0 + cy).astype(np.float32)
         st = cv2.remap(cv2.merge([np.nan_to_num(rho, nan=0.0).astype(np.float32),
                                   np.nan_to_num(p, nan=0.0).astype(np.float32)]),
                        u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0))
         rho_b, jac = predict_inverse_depth(st[..., 0], R, T, x0, y0)
-        ok = np.isfinite(rho_p) & np.isfinite(rho_b) & (np.abs(rho_b - rho_p) < 0.05 * rho_p)
-        ok &= st[..., 1] > 0
+        ok = np.isfinite(rho_p) & np.isfinite(rho_b) & (st[..., 1] > 0) & (rho_b > 0)
+        ok &= (np.abs(rho_b - rho_p) < 0.05 * rho_p) | holes
         pq = self.params
         rho_n = np.where(ok, rho_b, rho_p).astype(np.float32)
         p_b = jac**2 * st[..., 1] * (1.0 + pq["process_var"]) + (pq["process_noise"] * rho_b) ** 2
         p_n = np.where(ok, p_b, p_p).astype(np.float32)
+        # hole pixels carry a neighbour's guess (at a disocclusion: the foreground's):
+        # weak prior, weak inlier record, so the background's measurement takes over
+        p_n = np.where(holes, 4.0 * p_n + (pq["hole_sigma"] * rho_n) ** 2, p_n).astype(np.float32)
+        a_p = np.where(holes, np.minimum(a_p, 2.0), a_p).astype(np.float32)
         return rho_n, p_n, a_p, b_p
 
     def update(self, image, T_world_cam, pose_cov=None) -> DepthResult:
@@ -545,7 +570,7 @@ class DepthEstimator:
         p["n_levels_used"] = len(pyr1)
         solver = DirectSolver(R, T, p, grad0, self._cache)
         init = None
-        if prior is not None:
+        if prior is not None and p["init_from_prior"]:
             init = np.where(prior[2] >= 1, prior[0], np.nan).astype(np.float32)
         coarse_to_fine(pyr0, pyr1, self.K, solver, init)
         t3 = time.perf_counter()
@@ -555,6 +580,7 @@ class DepthEstimator:
                                          *(float(v) for v in p["motion_sigma"]))
         var_m = var_m.astype(np.float32)
         meas_ok = np.isfinite(m.rho) & np.isfinite(var_m) & (var_m > 0)
+        self.last_measurement = (m.rho, var_m)  # this frame's measurement before fusion
         fused = self._fuse(prior, m.rho, var_m, meas_ok)
         self._add_time("update", time.perf_counter() - t3)
         return self._result(int(meas_ok.sum()), fused)
@@ -583,8 +609,11 @@ class DepthEstimator:
         rho_u, p_u = kalman_update(rho_p, p_p, rho_m, var_m)
         rho_n = np.where(inlier, rho_u, rho_p)
         p_n = np.where(inlier, p_u, p_p)
-        a_n = a_p + inlier
-        b_n = b_p + outlier
+        # Beta counts with forgetting: an outlier halves the inlier record, so a state
+        # that the images keep contradicting (disocclusion, wrong convergence) is
+        # replaced after two or three frames, not after as many frames as it was seen
+        a_n = np.where(outlier, 0.5 * a_p, a_p + inlier)
+        b_n = np.where(inlier, 0.5 * b_p, b_p + outlier)
         # new pixels and pixels that keep contradicting their state start afresh
         fresh = meas_ok & (~have | (b_n > a_n + 1))
         rho_n = np.where(fresh, rho_m, rho_n)

@@ -799,7 +799,9 @@ class FlightLog:
         if med <= 0 or np.std(dt) > 0.25 * med:
             return None
         n = int(round(window_s / med)) | 1
-        if n < 5 or n > t.size:
+        if n > t.size:  # short log: the longest odd window that fits
+            n = t.size if t.size % 2 else t.size - 1
+        if n < 7:
             return None
         return n
 

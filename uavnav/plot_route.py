@@ -11,7 +11,8 @@ from .fileio import atomic_path
 from .wavelets import levels_of_detail
 
 
-def hillshade(z: np.ndarray, dx: float, dy: float, azimuth: float = 315.0, altitude: float = 45.0) -> np.ndarray:
+def hillshade(z: np.ndarray, dx: float, dy: float, azimuth: float = 315.0,
+              altitude: float = 45.0) -> np.ndarray:
     """Lambertian hillshade in [0, 1] of heights ``z`` (H, W) metres with cell size dx, dy metres."""
     zf = np.where(np.isfinite(z), z, np.nanmean(z) if np.isfinite(z).any() else 0.0)
     gy, gx = np.gradient(zf, dy, dx)
@@ -46,18 +47,23 @@ def plot_plan(path: str | os.PathLike, dem, plan, lod_levels: list[int] | None =
     fig.colorbar(im, ax=ax, shrink=0.7, label="terrain height (m, DEM datum)")
     ax.plot(plan.coarse_xy[:, 0], plan.coarse_xy[:, 1], "-", color="tab:orange", lw=2.5, alpha=0.8,
             label=f"coarse path (level {plan.levels[0].level})")
-    ax.plot(plan.path_xy[:, 0], plan.path_xy[:, 1], "-", color="tab:red", lw=1.3,
+    ax.plot(plan.path_xy[:, 0], plan.path_xy[:, 1], "-", color="tab:red", lw=1.3, zorder=3,
             label=f"refined path (level {plan.levels[-1].level})")
     wxy = plan.route.xy
-    ax.plot(wxy[:, 0], wxy[:, 1], "o", mfc="white", mec="k", ms=6, label="waypoints")
-    for i, (x, y) in enumerate(wxy):
-        ax.annotate(f"{i}\n{plan.route.alt_amsl[i]:.0f} m", (x, y), fontsize=6, xytext=(3, 3),
-                    textcoords="offset points")
+    many = len(wxy) > 40
+    ax.plot(wxy[:, 0], wxy[:, 1], "o", mfc="white", mec="k", ms=3 if many else 6, zorder=1,
+            label=f"waypoints ({len(wxy)}, altitudes {plan.route.alt_amsl.min():.0f}-"
+                  f"{plan.route.alt_amsl.max():.0f} m AMSL)")
+    if not many:
+        for i, (x, y) in enumerate(wxy):
+            ax.annotate(f"{i}\n{plan.route.alt_amsl[i]:.0f} m", (x, y), fontsize=6, xytext=(3, 3),
+                        textcoords="offset points")
     ax.plot(*wxy[0], "g^", ms=12, label="start")
     ax.plot(*wxy[-1], "rs", ms=10, label="goal")
     pad = 0.15 * max(np.ptp(plan.path_xy[:, 0]), np.ptp(plan.path_xy[:, 1]), 10 * dem.dx)
-    ax.set_xlim(max(extent[0], plan.path_xy[:, 0].min() - pad), min(extent[1], plan.path_xy[:, 0].max() + pad))
-    ax.set_ylim(max(extent[2], plan.path_xy[:, 1].min() - pad), min(extent[3], plan.path_xy[:, 1].max() + pad))
+    px, py = plan.path_xy[:, 0], plan.path_xy[:, 1]
+    ax.set_xlim(max(extent[0], px.min() - pad), min(extent[1], px.max() + pad))
+    ax.set_ylim(max(extent[2], py.min() - pad), min(extent[3], py.max() + pad))
     ax.set_aspect("equal")
     ax.set_xlabel(f"easting (m, {plan.route.crs if len(plan.route.crs) < 30 else 'planning CRS'})")
     ax.set_ylabel("northing (m)")

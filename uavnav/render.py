@@ -7,7 +7,7 @@ One ray per pixel centre, cast from the camera's optical centre in the map frame
   If the surface is L-Lipschitz (``|grad h| <= L``) and the ray is ``g`` metres above
   it, the height above ground along a unit ray ``r`` cannot drop faster than
   ``L*|r_xy| - r_z`` per metre, so a step of ``g / (L*|r_xy| - r_z)`` cannot cross the
-  surface; L and the highest terrain are bounded per tile (16 x 16 cells, with their
+  surface; L and the highest terrain are bounded per tile (8 x 8 cells, with their
   neighbours), and a ray above the local maximum jumps to where it could reach it.
   The first sample found below
   the surface is refined by bisection between it and the last one above
@@ -115,6 +115,7 @@ def _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, tile_lip, tile_
     ny, nx = z.shape
     nty, ntx = tile_lip.shape
     reach = tile * min(dx, dy)
+    fine = 0.05 * min(dx, dy)
     smax = reach / hxy if hxy > 1e-9 else np.inf
     t = t0
     g = oz + t * rz - _terrain_h(z, x0, y0, dx, dy, ox + t * rx, oy + t * ry)
@@ -142,7 +143,9 @@ def _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, tile_lip, tile_
                 step = s2
         if step > smax:
             step = smax
-        ms = 0.01 + 5e-5 * t
+        # Near the surface, fixed small steps (a twentieth of a cell) and then bisection:
+        # a crest is missed only by rays grazing it by less than ~slope * step.
+        ms = fine + 5e-5 * t
         if step < ms:
             step = ms
         tn = t + step
@@ -292,7 +295,11 @@ def _albedo(kind, mat, obj, px, py, pz, nz, footprint):
 
 @nb.njit(cache=True)
 def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
-    """Nearest obstacle hit: (t, kind, index, material, nx, ny, nz)."""
+    """Nearest obstacle hit: (t, kind, stable id, material, nx, ny, nz).
+
+    ``boxes`` rows: cx, cy, hx, hy, cos yaw, sin yaw, z_base, z_top, material, id;
+    ``cyls`` rows: cx, cy, r, z_base, z_top, material, id.
+    """
     kind = SKY
     idx = -1
     mat = -1
@@ -337,7 +344,7 @@ def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
             continue
         tbest = tn
         kind = BOX
-        idx = b
+        idx = int(boxes[b, 9])
         mat = int(boxes[b, 8])
         if axis == 2:
             nxo, nyo, nzo = 0.0, 0.0, (1.0 if rz < 0 else -1.0)
@@ -363,7 +370,7 @@ def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
                     if zb <= zz <= zt:
                         tbest = tt
                         kind = CYLINDER
-                        idx = k
+                        idx = int(cyls[k, 6])
                         mat = int(cyls[k, 5])
                         nxo, nyo, nzo = (px + tt * rx) / r, (py + tt * ry) / r, 0.0
         if rz < 0.0 and oz > zt:
@@ -374,7 +381,7 @@ def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
                 if qx * qx + qy * qy <= r * r:
                     tbest = tt
                     kind = CYLINDER
-                    idx = k
+                    idx = int(cyls[k, 6])
                     mat = int(cyls[k, 5])
                     nxo, nyo, nzo = 0.0, 0.0, 1.0
     return tbest, kind, idx, mat, nxo, nyo, nzo
@@ -484,11 +491,14 @@ class Scene:
         # Conservative Lipschitz bound (+1 %) for the marching step.
         self.lip = 1.01 * hf.max_slope() + 1e-6
         self.zmax = float(self.z.max()) + 0.01
-        self.tile = 16
+        self.tile = 8
         self.tile_lip, self.tile_max = tile_bounds(self.z, self.dx, self.dy, self.tile)
         self.bounds = (hf.west, hf.east, hf.south, hf.north)
-        self.boxes = np.ascontiguousarray(world.box_array())
-        self.cyls = np.ascontiguousarray(world.cylinder_array())
+        # A stable id per obstacle (last column) seeds its texture, whatever the culling keeps.
+        b = world.box_array()
+        c = world.cylinder_array()
+        self.boxes = np.ascontiguousarray(np.column_stack([b, np.arange(len(b), dtype=float)]))
+        self.cyls = np.ascontiguousarray(np.column_stack([c, 1000.0 + np.arange(len(c), dtype=float)]))
         s = np.asarray(sun, float)
         self.sun = s / np.linalg.norm(s)
         self.ambient = float(ambient)

@@ -249,7 +249,8 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                     var_al += qp
                     var_lat += 0.5 * (pos_trace - qp) + 0.5 * (ang_trace * r2 - _quad(ang_cov_cam, xc, yc, zc))
                 if n_samples == 1:
-                    var_al += var_lat * lat_to_depth  # the paper's centre sample only
+                    # the paper's centre sample only: the lateral pose error becomes a depth error
+                    var_al += (var_lat - cell_var) * lat_to_depth
                     a_px = 0.0
                 else:
                     a_px = math.sqrt(3.0 * var_lat) * fx * iz
@@ -560,16 +561,18 @@ class RiskMap:
         (same result to float32 rounding; about 5-10x slower).
     """
 
-    def __init__(self, spec: GridSpec, prior=0.5, *, xi: float = 2.0,
+    def __init__(self, spec: GridSpec, prior=0.5, *, xi: float = 3.0,
                  p_clamp: tuple[float, float] = (0.02, 0.98),
                  r_clamp: tuple[float, float] = (0.1192, 0.971),
                  max_range: float = 150.0, min_range: float = 0.5,
-                 sigma_max: float = 4.0, rel_sigma_max: float = 0.15, footprint: bool = True,
+                 sigma_max: float = 4.0, rel_sigma_max: float = 0.15, footprint: bool = False,
                  engine: str = "numba"):
         if engine not in ("numba", "numpy"):
             raise ValueError(f"engine must be 'numba' or 'numpy', got {engine!r}")
         self.engine = engine
         self.footprint = bool(footprint)
+        if self.footprint and engine != "numba":
+            raise ValueError("the footprint sampling is implemented in the numba engine only")
         self.spec = spec
         prior = np.asarray(prior, dtype=np.float32)
         if prior.ndim == 0:
@@ -817,8 +820,11 @@ class RiskMap:
                     + 2 * (m[0, 1] * xs * ys + m[0, 2] * xs * zs + m[1, 2] * ys * zs))
 
         rng2 = xs * xs + ys * ys + zs * zs
-        lateral = np.float32(np.trace(a)) * rng2 - quad(a)
-        return (quad(c) / rng2 + lateral + np.float32(const_var)).astype(np.float32)
+        along = quad(c) / rng2
+        # lateral shift of the cell centre per image axis (half the variance across the ray),
+        # taken as a depth error on a surface at 45 degrees to the ray
+        lateral = 0.5 * (np.float32(np.trace(c)) - along) + 0.5 * (np.float32(np.trace(a)) * rng2 - quad(a))
+        return (along + lateral + np.float32(const_var)).astype(np.float32)
 
     # -- summary -------------------------------------------------------------------------
 

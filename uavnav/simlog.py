@@ -50,10 +50,10 @@ _TWIST_COV = "Twist twist\nfloat64[36] covariance\n"
 _TRANSFORM = "Vector3 translation\nQuaternion rotation\n"
 _TRANSFORM_STAMPED = "std_msgs/Header header\nstring child_frame_id\nTransform transform\n"
 _ROI = "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n"
-_NAVSAT_STATUS = (
-    "int8 STATUS_UNKNOWN = -2\nint8 STATUS_NO_FIX =  -1\nint8 STATUS_FIX =      0\n"
-    "int8 STATUS_SBAS_FIX = 1\nint8 STATUS_GBAS_FIX = 2\nint8 status -2\n"
-    "uint16 SERVICE_UNKNOWN = 0\nuint16 SERVICE_GPS =     1\nuint16 SERVICE_GLONASS = 2\n"
+_NAVSAT_STATUS = (  # the Humble definition (Jazzy adds STATUS_UNKNOWN and defaults; same wire format)
+    "int8 STATUS_NO_FIX =  -1\nint8 STATUS_FIX =      0\nint8 STATUS_SBAS_FIX = 1\n"
+    "int8 STATUS_GBAS_FIX = 2\nint8 status\n"
+    "uint16 SERVICE_GPS =     1\nuint16 SERVICE_GLONASS = 2\n"
     "uint16 SERVICE_COMPASS = 4\nuint16 SERVICE_GALILEO = 8\nuint16 service\n"
 )
 _GEOPOINT = "float64 latitude\nfloat64 longitude\nfloat64 altitude\n"

@@ -400,7 +400,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     climb_weight : float
         Weight of vertical metres in the distance term (1 = 3D length, 0 = planar).
     simplify : float, optional
-        RDP tolerance in metres (default: one DEM cell diagonal).
+        RDP tolerance in metres (default: two cell diagonals of the final level, >= 20 m).
     max_spacing : float
         Longest leg between waypoints (metres).
     rough_level : int, optional
@@ -479,7 +479,9 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     coarse_xy = centres(cres)
     coarse_xy[0], coarse_xy[-1] = start_xy, goal_xy
     bf = 2**fin.level
-    tol = simplify if simplify is not None else float(np.hypot(dem.dx, dem.dy)) * bf
+    # default: two cell diagonals of the final level, at least 20 m ("a few waypoints"; the
+    # leg altitudes are computed on the straight legs, so simplifying never costs clearance)
+    tol = simplify if simplify is not None else max(2.0 * float(np.hypot(dem.dx, dem.dy)) * bf, 20.0)
     wp = select_waypoints(path_xy, tol, max_spacing)
     wxy = path_xy[wp]
     # leg terrain and altitudes
@@ -495,12 +497,14 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     alt[1:-1] = np.maximum(leg_max[:-1], leg_max[1:])
     alt += agl
     wprops = []
-    terrain_wp = model.heights(*[np.floor(v).astype(np.int64) for v in dem.xy_to_rowcol(wxy[:, 0], wxy[:, 1])])
+    wr, wc = dem.xy_to_rowcol(wxy[:, 0], wxy[:, 1])
+    terrain_wp = model.heights(np.floor(wr).astype(np.int64), np.floor(wc).astype(np.int64))
     for i, lg in enumerate(legs):
         line = alt[i] + lg["t"] * (alt[i + 1] - alt[i])
         lg["clearance"] = float(np.nanmin(line - lg["terrain"]))
         wprops.append({"terrain_m": round(float(terrain_wp[i]), 2), "leg_length_m": round(lg["length"], 2),
-                       "leg_max_terrain_m": round(lg["max"], 2), "min_clearance_m": round(lg["clearance"], 2)})
+                       "leg_max_terrain_m": round(lg["max"], 2),
+                       "min_clearance_m": round(lg["clearance"], 2)})
     wprops.append({"terrain_m": round(float(terrain_wp[-1]), 2), "leg_length_m": 0.0,
                    "leg_max_terrain_m": None, "min_clearance_m": None})
     # path statistics on the finest level's model

@@ -13,15 +13,22 @@ Problem (a Markov decision problem on the voxel grid of :mod:`uavnav.grid`):
   cell, charged as the mean of the two cells times the step length, the convention of
   scikit-image's ``MCP_Geometric``). The paper's terms are:
 
-  - (i)   risk ``k_r * R(s_j)``, infinite above the risk threshold       (:class:`RiskObjective`)
+  - (i)   risk ``k_r * R``, infinite above the risk threshold            (:class:`RiskObjective`)
   - (ii)  length ``k_l * ||s_j - s_i||``                                 (:class:`LengthObjective`)
-  - (iii) altitude ``k_h * |h(s_j) - agl|``, h = height above ground     (:class:`AltitudeObjective`)
-  - (iv)  exploration gain ``-k_e * g(R(s_j))``, g = 1 at R = 0.5        (:class:`ExplorationObjective`)
-  - (v)   ``k_t * distance(s_j, strategic leg)``                         (:class:`LegDistanceObjective`)
+  - (iii) altitude ``k_h * |h - agl|``, h = height above ground          (:class:`AltitudeObjective`)
+  - (iv)  exploration gain ``-k_e * g(R)``, g = 1 at R = 0.5             (:class:`ExplorationObjective`)
+  - (v)   ``k_t * distance to the strategic leg``                        (:class:`LegDistanceObjective`)
 
-  Cost units are "metres of flight": ``k_l`` is dimensionless (cost per metre), ``k_r`` is cost
-  per unit of risk per cell entered, ``k_h`` cost per metre of altitude error per cell entered,
-  ``k_e`` cost per cell entered, ``k_t`` cost per metre of distance per cell entered.
+  Terms (i), (iii)-(v) are per-cell quantities (:class:`CellTerm`) charged in one of two forms:
+  ``per="metre"`` (default) as a rate, i.e. the line integral of the cell field along the move
+  (mean of both cells x step length), or ``per="cell"``, once per cell entered, ``k * f(s_j)``,
+  the paper's literal per-transition form. The per-metre form is the default because the
+  per-cell form lets a diagonal move buy up to sqrt(3) cells of progress for the price of one,
+  so strong per-cell terms make paths zig-zag along diagonals.
+  Cost units are "metres of flight" (``k_l = 1``: one unit per metre). Per-metre form: ``k_r``
+  per metre flown at R = 1, ``k_h`` per metre flown per metre of altitude error, ``k_e`` per
+  metre flown in an unexplored cell, ``k_t`` per metre flown per metre from the leg. Per-cell
+  form: the same quantities per cell entered. Defaults: :data:`DEFAULT_WEIGHTS`.
 * discount ``0 < alpha <= 1`` (``alpha = 1``: a stochastic shortest-path problem, which needs
   every transition cost positive); the goal cell is absorbing at zero cost.
 * optional slip ``p``: the commanded move ``u`` lands on its target with probability ``1 - p``
@@ -144,20 +151,58 @@ class Objective:
         return None
 
 
-class RiskObjective(Objective):
-    """(i) ``R(s_j)`` per cell entered; +inf (forbidden) where ``R > threshold``."""
+class CellTerm(Objective):
+    """A term given by a per-cell quantity ``value(ctx)`` (and optionally forbidden cells).
 
-    def __init__(self, threshold: float = 0.8):
+    ``per = "metre"`` (default): charged per metre flown, as the mean of the two cells times the
+    step length (the line integral of the cell field between the centres; no bias between face
+    and diagonal moves). ``per = "cell"``: charged once per cell entered, ``value(s_j)``, the
+    paper's literal per-transition form (a diagonal move then buys up to 1.7 cells of progress for
+    the price of one, so strong per-cell terms favour zig-zag diagonal paths).
+    """
+
+    per = "metre"
+
+    def value(self, ctx) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def forbidden(self, ctx) -> np.ndarray | None:
+        return None
+
+    def node(self, ctx):
+        bad = self.forbidden(ctx)
+        v = self.value(ctx) if self.per == "cell" else None
+        if bad is None:
+            return v
+        base = np.zeros(ctx.spec.shape) if v is None else v
+        return np.where(bad, INF, base)
+
+    def rate(self, ctx):
+        return self.value(ctx) if self.per == "metre" else None
+
+
+def _check_per(per: str) -> str:
+    if per not in ("metre", "cell"):
+        raise InputError(f"cost form must be 'metre' or 'cell', got {per!r}")
+    return per
+
+
+class RiskObjective(CellTerm):
+    """(i) risk ``R(s)``; forbidden (+inf) where ``R > threshold`` (or not finite)."""
+
+    def __init__(self, threshold: float = 0.8, per: str = "metre"):
         if not 0.0 < threshold <= 1.0:
             raise InputError(f"risk threshold must be in (0, 1], got {threshold}")
         self.threshold = threshold
+        self.per = _check_per(per)
 
-    def node(self, ctx):
+    def value(self, ctx):
         r = np.asarray(ctx.risk, dtype=float)
-        return np.where((r > self.threshold) | ~np.isfinite(r), INF, r)
+        return np.where(np.isfinite(r), np.clip(r, 0.0, 1.0), 1.0)
 
-    def rate(self, ctx):
-        return None
+    def forbidden(self, ctx):
+        r = np.asarray(ctx.risk, dtype=float)
+        return (r > self.threshold) | ~np.isfinite(r)
 
 
 class LengthObjective(Objective):
@@ -170,43 +215,40 @@ class LengthObjective(Objective):
         return np.ones(ctx.spec.shape)
 
 
-class AltitudeObjective(Objective):
-    """(iii) ``|height above ground - agl|`` (metres) of the cell entered; zero at ``agl``."""
+class AltitudeObjective(CellTerm):
+    """(iii) ``|height above ground - agl|`` (metres) of the cell; zero at ``agl``."""
 
-    def __init__(self, agl: float):
+    def __init__(self, agl: float, per: str = "metre"):
         self.agl = float(agl)
+        self.per = _check_per(per)
 
-    def node(self, ctx):
+    def value(self, ctx):
         hag = ctx.spec.z_centers()[:, None, None] - ctx.ground[None]
         dev = np.abs(hag - self.agl)
         return np.where(np.isfinite(dev), dev, 0.0)
 
-    def rate(self, ctx):
-        return None
 
-
-class ExplorationObjective(Objective):
+class ExplorationObjective(CellTerm):
     """(iv) gain on unexplored cells: ``-g(R)``, ``g = max(0, 1 - |R - 0.5| / band)``."""
 
-    def __init__(self, band: float = 0.1):
+    def __init__(self, band: float = 0.1, per: str = "metre"):
         self.band = float(band)
+        self.per = _check_per(per)
 
-    def node(self, ctx):
+    def value(self, ctx):
         r = np.asarray(ctx.risk, dtype=float)
         return -np.clip(1.0 - np.abs(r - 0.5) / self.band, 0.0, 1.0)
 
-    def rate(self, ctx):
-        return None
 
-
-class LegDistanceObjective(Objective):
+class LegDistanceObjective(CellTerm):
     """(v) distance (metres) from the cell centre to the strategic leg segment ``a -> b`` (map x, y, z)."""
 
-    def __init__(self, a, b):
+    def __init__(self, a, b, per: str = "metre"):
         self.a = np.asarray(a, float)
         self.b = np.asarray(b, float)
+        self.per = _check_per(per)
 
-    def node(self, ctx):
+    def value(self, ctx):
         s = ctx.spec
         zc, yc, xc = np.meshgrid(s.z_centers(), s.y_centers(), s.x_centers(), indexing="ij")
         p = np.stack([xc, yc, zc], axis=-1)
@@ -214,9 +256,6 @@ class LegDistanceObjective(Objective):
         dd = float(d @ d)
         t = np.zeros(p.shape[:-1]) if dd == 0 else np.clip(((p - self.a) @ d) / dd, 0.0, 1.0)
         return np.linalg.norm(p - (self.a + t[..., None] * d), axis=-1)
-
-    def rate(self, ctx):
-        return None
 
 
 class CellRateObjective(Objective):
@@ -256,23 +295,35 @@ class WeightedSum:
             r = obj.rate(ctx)
             if r is not None and w != 0.0:
                 rate += w * r
-        if np.any(rate < 0):
-            raise InputError("a per-metre cost became negative; weights must keep rates >= 0")
         return CostFields(node=node, rate=rate)
 
 
-def tactical_objective(*, threshold: float = 0.8, agl: float | None = None, k_r: float = 20.0,
-                       k_l: float = 1.0, k_h: float = 0.5, k_e: float = 0.0, k_t: float = 0.0,
-                       leg: tuple[np.ndarray, np.ndarray] | None = None,
-                       explore_band: float = 0.1) -> WeightedSum:
-    """The paper's weighted sum of terms (i)-(v) with the CLI's default weights (see module doc)."""
-    terms: list[tuple[float, Objective]] = [(k_r, RiskObjective(threshold)), (k_l, LengthObjective())]
-    if k_h and agl is not None:
-        terms.append((k_h, AltitudeObjective(agl)))
-    if k_e:
-        terms.append((k_e, ExplorationObjective(explore_band)))
-    if k_t and leg is not None:
-        terms.append((k_t, LegDistanceObjective(*leg)))
+DEFAULT_WEIGHTS = {
+    # per metre flown: k_r per unit risk, k_h per metre of altitude error, k_e per metre in
+    # unexplored cells, k_t per metre of distance from the leg (k_l = 1: cost unit = 1 m)
+    "metre": {"k_r": 5.0, "k_l": 1.0, "k_h": 0.05, "k_e": 0.0, "k_t": 0.0},
+    # per cell entered (the paper's per-transition form)
+    "cell": {"k_r": 20.0, "k_l": 1.0, "k_h": 0.5, "k_e": 0.0, "k_t": 0.0},
+}
+
+
+def tactical_objective(*, threshold: float = 0.8, agl: float | None = None, k_r: float | None = None,
+                       k_l: float | None = None, k_h: float | None = None, k_e: float | None = None,
+                       k_t: float | None = None, leg: tuple[np.ndarray, np.ndarray] | None = None,
+                       explore_band: float = 0.1, per: str = "metre") -> WeightedSum:
+    """The paper's weighted sum of terms (i)-(v); weights default to :data:`DEFAULT_WEIGHTS` [per]."""
+    w = dict(DEFAULT_WEIGHTS[_check_per(per)])
+    for name, v in (("k_r", k_r), ("k_l", k_l), ("k_h", k_h), ("k_e", k_e), ("k_t", k_t)):
+        if v is not None:
+            w[name] = float(v)
+    terms: list[tuple[float, Objective]] = [(w["k_r"], RiskObjective(threshold, per)),
+                                           (w["k_l"], LengthObjective())]
+    if w["k_h"] and agl is not None:
+        terms.append((w["k_h"], AltitudeObjective(agl, per)))
+    if w["k_e"]:
+        terms.append((w["k_e"], ExplorationObjective(explore_band, per)))
+    if w["k_t"] and leg is not None:
+        terms.append((w["k_t"], LegDistanceObjective(*leg, per=per)))
     return WeightedSum(terms)
 
 
@@ -646,7 +697,7 @@ def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, 
             for j in range(box[4], box[5]):
                 a = node[k, i, j]
                 ra = rate[k, i, j]
-                if np.isnan(a) or a == -np.inf or np.isnan(ra) or ra < 0:
+                if np.isnan(a) or a == -np.inf or np.isnan(ra):
                     bad = True
                 elif a != np.inf:
                     mn = min(mn, a)
@@ -704,7 +755,7 @@ def _pad_fields(node, rate):
                 r = rate[k, i, j]
                 node_p[base + j] = a
                 rate_p[base + j] = r
-                if np.isnan(a) or a == -np.inf or np.isnan(r) or r < 0:
+                if np.isnan(a) or a == -np.inf or np.isnan(r):
                     bad = True
                 elif a != np.inf:
                     mn = min(mn, a)
@@ -819,7 +870,7 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         larger than any path, so the policy keeps a margin wherever one exists.
     tol : float, optional
         Residual tolerance in cost units (see module docstring). Default 0 (exact) without
-        slip, ``1e-6 * cell`` with slip.
+        slip; with slip ``1e-4`` of the cheapest face move (``1e-4 * cell * min rate``).
     warm : Solution, optional
         A previous solution for the same goal, grid, alpha and slip; repaired instead of solved
         from scratch.
@@ -875,13 +926,16 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
     else:
         node_p, rate_p, mn, mr, bad = _pad_fields(node, rate)
     if bad:
-        raise InputError("cost fields contain NaN, -inf or a negative per-metre rate")
+        raise InputError("cost fields contain NaN or -inf")
     if alpha == 1.0:
-        if not mn + cell * mr > 0:
+        # cheapest conceivable move: the cheapest node plus the cheapest rate over a step
+        if not mn + (cell if mr >= 0 else cell * np.sqrt(3.0)) * mr > 0:
             raise InputError("with discount 1 every move must cost > 0; the exploration gain (k_e) is "
                              "too strong for the other weights: lower k_e or use a discount < 1")
     if tol is None:
-        tol = 1e-6 * cell if stochastic else 0.0
+        # 1e-4 of the cheapest face move: far below the cost differences that pick a path
+        scale = max(cell * abs(mr) if np.isfinite(mr) else 0.0, abs(mn) if np.isfinite(mn) else 0.0, 1e-9)
+        tol = 1e-4 * scale if stochastic else 0.0
     lens = cell * np.sqrt((_MOVES**2).sum(axis=1)).astype(np.float64)
     gflat = ((goal[0] + 1) * pshape[1] + goal[1] + 1) * pshape[2] + goal[2] + 1
     if not (warm is not None and inplace):
@@ -1056,6 +1110,7 @@ class LegPlan:
     cells: np.ndarray  # (n, 3) int (k, i, j)
     solution: Solution
     cost: float
+    fields: CostFields | None = None
 
 
 def plan_legs(ctx: PlanContext, legs: list[Leg], objective_for_leg, *, alpha: float = 1.0,
@@ -1083,7 +1138,7 @@ def plan_legs(ctx: PlanContext, legs: list[Leg], objective_for_leg, *, alpha: fl
             cells = sol.path_from(leg.start_cell)
         except NoPathError as exc:
             raise NoPathError(f"leg {leg.index}: {exc}") from None
-        plans.append(LegPlan(leg, cells, sol, float(sol.cost_to_go()[leg.start_cell])))
+        plans.append(LegPlan(leg, cells, sol, float(sol.cost_to_go()[leg.start_cell]), fields))
     return plans
 
 
@@ -1171,8 +1226,9 @@ class Replanner:
                 old_cells = None
         warm = prev is not None
         try:
+            # the previous solution is ours alone: repair it in place
             sol = solve(fields, spec.cell, leg.goal_cell, alpha=self.alpha, slip=self.slip, tol=self.tol,
-                        warm=prev)
+                        warm=prev, inplace=True)
         except NoPathError as exc:
             return ReplanEvent(t, leg.index, start, time.perf_counter() - t0, 0, 0, warm, False, None, None,
                                INF, None, note=str(exc))

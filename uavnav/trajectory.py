@@ -4,11 +4,13 @@ Out of the paper's scope (its §2 leaves it to a lower layer), expected by users
 
 1. :func:`shortcut` — greedy line-of-sight shortcutting of the discrete path (cell centres,
    map frame x, y, z metres). A straight segment replaces a stretch of the path only if every
-   point sampled on it (every ``cell / 8``) lies in a cell that is (a) at or below the risk
-   threshold, (b) no riskier than the riskiest cell of the stretch it replaces, (c) at least
-   as far from the cells above the threshold as the stretch was (Euclidean distance transform,
-   so the margin a slip-aware policy kept is not shaved off) and (d) within half a cell of the
-   stretch's range of heights above ground. The planner's trade-offs survive the shortcut.
+   cell it crosses (exact traversal, :func:`traverse`) is (a) at or below the risk
+   threshold and (b) at least as far from the cells above the threshold as the stretch was
+   (Euclidean distance transform, so the margin a slip-aware policy kept is not shaved off),
+   and (c) the segment does not cost more than the stretch under the planner's own cost
+   fields, both measured by the same line integral ``int (node(p) / cell + rate(p)) ds``
+   (node: cost per cell entered, rate: cost per metre; see :mod:`uavnav.tactical`). So the
+   planner's trade-offs (altitude preference, risk) survive the shortcut.
 2. :func:`fillet` — every corner of the polyline is rounded by a circular arc of radius
    ``min_turn_radius`` (curvature exactly ``1 / min_turn_radius``, in the plane of the two
    segments), tangent to both segments. Where an arc does not fit (segments too short, or the
@@ -24,6 +26,7 @@ metres, seconds, m/s.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +44,8 @@ class SafetyMap:
     spec: GridSpec
     threshold: float
     ground: np.ndarray  # (ny, nx) m AMSL (NaN allowed)
+    node: np.ndarray | None = None  # (nz, ny, nx) planner's cost per cell entered (None: 0)
+    rate: np.ndarray | None = None  # (nz, ny, nx) planner's cost per metre (None: 1)
     clearance: np.ndarray = field(init=False)  # (nz, ny, nx) m, centre to nearest blocked centre
 
     def __post_init__(self):
@@ -49,6 +54,12 @@ class SafetyMap:
             self.clearance = distance_transform_edt(~blocked) * self.spec.cell
         else:
             self.clearance = np.full(self.risk.shape, np.inf)
+
+    def with_costs(self, node: np.ndarray | None, rate: np.ndarray | None) -> SafetyMap:
+        """The same map (sharing its clearance field) with other planner cost fields."""
+        out = copy.copy(self)
+        out.node, out.rate = node, rate
+        return out
 
     def cells_of(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, 3) map points -> (n, 3) cell indices and (n,) inside-the-grid mask."""
@@ -59,6 +70,52 @@ class SafetyMap:
         g = self.ground[kij[:, 1], kij[:, 2]]
         return np.where(np.isfinite(g), xyz[:, 2] - g, np.nan)
 
+    def line_cost(self, pts: np.ndarray) -> float:
+        """``int (node / cell + rate) ds`` along the polyline ``pts`` (n, 3), exact per cell."""
+        pts = np.asarray(pts, float)
+        total = 0.0
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            kij, length = traverse(self.spec, a, b)
+            if not len(length):
+                continue
+            kij = np.clip(kij, 0, np.array(self.spec.shape) - 1)
+            idx = tuple(kij.T)
+            node = 0.0 if self.node is None else self.node[idx] / self.spec.cell
+            rate = 1.0 if self.rate is None else self.rate[idx]
+            total += float(np.sum((node + rate) * length))
+        return total
+
+
+def traverse(spec: GridSpec, p0, p1) -> tuple[np.ndarray, np.ndarray]:
+    """Cells crossed by the segment p0 -> p1 (map frame, m) and the length (m) inside each.
+
+    Exact: the segment is cut where it crosses cell faces; cells touched only at an edge or
+    corner (zero length) are not listed. Returns ((m, 3) int (k, i, j), (m,) metres).
+    """
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    L = float(np.linalg.norm(p1 - p0))
+
+    def q(p):  # continuous index (k, i, j); cell centres at integers
+        return np.array([(p[2] - spec.z_bottom) / spec.cell - 0.5, (spec.north - p[1]) / spec.cell - 0.5,
+                         (p[0] - spec.west) / spec.cell - 0.5])
+
+    q0, q1 = q(p0), q(p1)
+    if L == 0:
+        return np.rint(q0)[None].astype(np.int64), np.zeros(1)
+    dq = q1 - q0
+    ts = [np.array([0.0, 1.0])]
+    for ax in range(3):
+        if dq[ax] != 0:
+            lo, hi = sorted((q0[ax], q1[ax]))
+            faces = np.arange(np.ceil(lo - 0.5), np.floor(hi - 0.5) + 1) + 0.5
+            ts.append((faces - q0[ax]) / dq[ax])
+    t = np.unique(np.clip(np.concatenate(ts), 0.0, 1.0))
+    dt = np.diff(t)
+    ok = dt > 1e-12
+    tm = 0.5 * (t[:-1] + t[1:])[ok]
+    kij = np.rint(q0 + tm[:, None] * dq).astype(np.int64)
+    return kij, dt[ok] * L
+
 
 def _samples(p0: np.ndarray, p1: np.ndarray, step: float) -> np.ndarray:
     n = max(int(np.ceil(np.linalg.norm(p1 - p0) / step)), 1)
@@ -66,25 +123,17 @@ def _samples(p0: np.ndarray, p1: np.ndarray, step: float) -> np.ndarray:
     return p0 + t * (p1 - p0)
 
 
-def segment_ok(sm: SafetyMap, p0, p1, max_risk: float, min_clear: float, hag_range=None) -> bool:
-    """Whether the straight segment p0 -> p1 passes the shortcut tests (a)-(d) of the module doc."""
-    pts = _samples(np.asarray(p0, float), np.asarray(p1, float), sm.spec.cell / 8.0)
-    kij, inside = sm.cells_of(pts)
-    if not inside.all():
+def segment_ok(sm: SafetyMap, p0, p1, min_clear: float, max_cost: float) -> bool:
+    """Whether the straight segment p0 -> p1 passes the shortcut tests (a)-(c) of the module doc."""
+    kij, _ = traverse(sm.spec, p0, p1)
+    if not sm.spec.contains_index(kij).all():
         return False
     idx = tuple(kij.T)
-    r = sm.risk[idx]
-    if not (np.all(r <= sm.threshold) and np.all(r <= max_risk + 1e-12)):
+    if not np.all(sm.risk[idx] <= sm.threshold):
         return False
     if np.any(sm.clearance[idx] < min_clear - 1e-9):
         return False
-    if hag_range is not None:
-        h = sm.hag(pts, kij)
-        h = h[np.isfinite(h)]
-        lo, hi = hag_range
-        if h.size and (h.min() < lo - 0.5 * sm.spec.cell or h.max() > hi + 0.5 * sm.spec.cell):
-            return False
-    return True
+    return sm.line_cost(np.array([p0, p1])) <= max_cost * (1 + 1e-9) + 1e-9
 
 
 def shortcut(points: np.ndarray, sm: SafetyMap) -> np.ndarray:
@@ -101,21 +150,17 @@ def shortcut(points: np.ndarray, sm: SafetyMap) -> np.ndarray:
     if n <= 2:
         return np.arange(n)
     kij, _ = sm.cells_of(pts)
-    idx = tuple(kij.T)
-    risk = sm.risk[idx]
-    clear = sm.clearance[idx]
-    hag = sm.hag(pts, kij)
+    clear = sm.clearance[tuple(kij.T)]
+    # cumulative line cost along the discrete path, so a stretch's cost is a difference
+    seg_cost = np.array([sm.line_cost(pts[m:m + 2]) for m in range(n - 1)])
+    cum = np.concatenate([[0.0], np.cumsum(seg_cost)])
     keep = [0]
     a = 0
     while a < n - 1:
         best = a + 1
         j = a + 2
         while j < n:
-            stretch = slice(a, j + 1)
-            h = hag[stretch]
-            h = h[np.isfinite(h)]
-            hr = (h.min(), h.max()) if h.size else None
-            if not segment_ok(sm, pts[a], pts[j], risk[stretch].max(), clear[stretch].min(), hr):
+            if not segment_ok(sm, pts[a], pts[j], clear[a:j + 1].min(), cum[j] - cum[a]):
                 break
             best = j
             j += 1
@@ -186,7 +231,7 @@ def fillet(vertices: np.ndarray, min_turn_radius: float, sm: SafetyMap | None = 
     for i in range(1, nv - 1):
         theta[i] = np.arccos(np.clip(u[i - 1] @ u[i], -1.0, 1.0))
         d[i] = R * np.tan(theta[i] / 2.0) if theta[i] < np.pi - 1e-6 else np.inf
-    small = theta < 1e-9
+    small = theta < 1e-6
     d[small] = 0.0
     stops: set[int] = set()
     # fillets sharing a segment must fit in it; drop the larger one until they do
@@ -261,11 +306,12 @@ def time_parametrize(geometry: np.ndarray, curvature: np.ndarray, stop_points: n
 
 def smooth_path(points: np.ndarray, sm: SafetyMap, *, min_turn_radius: float = 10.0,
                 cruise_speed: float = 5.0, max_accel: float = 2.0, dt: float = 0.5,
-                keep: list[int] | None = None) -> Trajectory:
+                keep: list[int] | None = None, range_maps: list[SafetyMap] | None = None) -> Trajectory:
     """Discrete path (n, 3) cell centres (map frame, m) -> :class:`Trajectory` (see module doc).
 
     ``keep``: indices of points that must stay vertices (e.g. the joins between legs); the
-    shortcut works between them.
+    shortcut works between them, with ``range_maps[n]`` (e.g. each leg's cost fields) for the
+    n-th stretch when given, else ``sm``.
     """
     if cruise_speed <= 0 or max_accel <= 0 or dt <= 0:
         raise InputError("cruise speed, acceleration and time step must be > 0")
@@ -274,8 +320,9 @@ def smooth_path(points: np.ndarray, sm: SafetyMap, *, min_turn_radius: float = 1
     pts = np.asarray(points, float)
     bounds = sorted({0, len(pts) - 1, *(int(k) for k in (keep or []))})
     idx = [0]
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        idx.extend((a + shortcut(pts[a:b + 1], sm))[1:].tolist())
+    for n, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
+        m = range_maps[n] if range_maps is not None else sm
+        idx.extend((a + shortcut(pts[a:b + 1], m))[1:].tolist())
     V = pts[np.array(idx)]
     geom, curv, stops = fillet(V, min_turn_radius, sm, step=min(0.5, sm.spec.cell / 4))
     t, xyz, sp = time_parametrize(geom, curv, V[stops], cruise_speed, max_accel, dt)

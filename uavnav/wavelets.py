@@ -78,19 +78,30 @@ def _analysis_rows(x: np.ndarray) -> np.ndarray:
     no = w // 2
     s = np.empty((h, ne), np.float32)
     d = np.empty(no, np.float32)
+    # interior ranges where no index needs mirroring (the borders go through _mir)
+    klo_d, khi_d = 1, max(1, (w - 5) // 2 + 1)
+    klo_s, khi_s = 2, max(2, no - 1)
     for r in range(h):
+        xr = x[r]
         for k in range(no):
-            # predict the odd sample from the 4 nearest even samples (mirrored in x)
-            a = x[r, _mir(2 * k - 2, w)] + x[r, _mir(2 * k + 4, w)]
-            b = x[r, 2 * k] + x[r, _mir(2 * k + 2, w)]
-            d[k] = x[r, 2 * k + 1] - (9.0 * b - a) / 16.0
+            if klo_d <= k < khi_d:
+                a = xr[2 * k - 2] + xr[2 * k + 4]
+                b = xr[2 * k] + xr[2 * k + 2]
+            else:  # predict the odd sample from the 4 nearest even samples (mirrored)
+                a = xr[_mir(2 * k - 2, w)] + xr[_mir(2 * k + 4, w)]
+                b = xr[2 * k] + xr[_mir(2 * k + 2, w)]
+            d[k] = xr[2 * k + 1] - (9.0 * b - a) / 16.0
         for k in range(ne):
             if no == 0:
-                s[r, k] = x[r, 2 * k]
+                s[r, k] = xr[2 * k]
                 continue
-            a = d[_mir(k - 2, no)] + d[_mir(k + 1, no)]
-            b = d[_mir(k - 1, no)] + d[_mir(k, no)]
-            s[r, k] = x[r, 2 * k] + (9.0 * b - a) / 32.0
+            if klo_s <= k < khi_s:
+                a = d[k - 2] + d[k + 1]
+                b = d[k - 1] + d[k]
+            else:
+                a = d[_mir(k - 2, no)] + d[_mir(k + 1, no)]
+                b = d[_mir(k - 1, no)] + d[_mir(k, no)]
+            s[r, k] = xr[2 * k] + (9.0 * b - a) / 32.0
     return s
 
 
@@ -103,26 +114,68 @@ def _synthesis_rows(s: np.ndarray, w: int) -> np.ndarray:
     """
     h, ne = s.shape
     x = np.empty((h, w), np.float32)
+    klo, khi = 1, max(1, (w - 5) // 2 + 1)
     for r in range(h):
+        xr = x[r]
+        sr = s[r]
         for k in range(ne):
-            x[r, 2 * k] = s[r, k]
+            xr[2 * k] = sr[k]
         for k in range(w // 2):
-            a = x[r, _mir(2 * k - 2, w)] + x[r, _mir(2 * k + 4, w)]
-            b = x[r, 2 * k] + x[r, _mir(2 * k + 2, w)]
-            x[r, 2 * k + 1] = (9.0 * b - a) / 16.0
+            if klo <= k < khi:
+                a = xr[2 * k - 2] + xr[2 * k + 4]
+                b = xr[2 * k] + xr[2 * k + 2]
+            else:
+                a = xr[_mir(2 * k - 2, w)] + xr[_mir(2 * k + 4, w)]
+                b = xr[2 * k] + xr[_mir(2 * k + 2, w)]
+            xr[2 * k + 1] = (9.0 * b - a) / 16.0
+    return x
+
+
+@nb.njit(cache=True)
+def _analysis_cols(x: np.ndarray) -> np.ndarray:
+    """The lifting step of :func:`_analysis_rows` along axis 0 (rows of x combined whole,
+    so the inner loop runs over contiguous memory: no transposes)."""
+    h, w = x.shape
+    ne = (h + 1) // 2
+    no = h // 2
+    d = np.empty((no, w), np.float32)
+    s = np.empty((ne, w), np.float32)
+    for k in range(no):
+        i0, i1, i2, i3 = _mir(2 * k - 2, h), 2 * k, _mir(2 * k + 2, h), _mir(2 * k + 4, h)
+        for c in range(w):
+            d[k, c] = x[2 * k + 1, c] - (9.0 * (x[i1, c] + x[i2, c]) - (x[i0, c] + x[i3, c])) / 16.0
+    for k in range(ne):
+        if no == 0:
+            s[k] = x[2 * k]
+            continue
+        j0, j1, j2, j3 = _mir(k - 2, no), _mir(k - 1, no), _mir(k, no), _mir(k + 1, no)
+        for c in range(w):
+            s[k, c] = x[2 * k, c] + (9.0 * (d[j1, c] + d[j2, c]) - (d[j0, c] + d[j3, c])) / 32.0
+    return s
+
+
+@nb.njit(cache=True)
+def _synthesis_cols(s: np.ndarray, h: int) -> np.ndarray:
+    """The zero-detail synthesis step of :func:`_synthesis_rows` along axis 0."""
+    ne, w = s.shape
+    x = np.empty((h, w), np.float32)
+    for k in range(ne):
+        x[2 * k] = s[k]
+    for k in range(h // 2):
+        i0, i1, i2, i3 = _mir(2 * k - 2, h), 2 * k, _mir(2 * k + 2, h), _mir(2 * k + 4, h)
+        for c in range(w):
+            x[2 * k + 1, c] = (9.0 * (x[i1, c] + x[i2, c]) - (x[i0, c] + x[i3, c])) / 16.0
     return x
 
 
 def analysis2d(f: np.ndarray) -> np.ndarray:
     """One 2D analysis level (rows then columns): (H, W) -> s (ceil(H/2), ceil(W/2))."""
-    a = _analysis_rows(np.ascontiguousarray(f, np.float32))
-    return np.ascontiguousarray(_analysis_rows(np.ascontiguousarray(a.T)).T)
+    return _analysis_cols(_analysis_rows(np.ascontiguousarray(f, np.float32)))
 
 
 def synthesis2d(s: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """One 2D synthesis level with zero details: s -> (H, W) = ``shape``."""
-    a = _synthesis_rows(np.ascontiguousarray(s.T), shape[0])
-    return np.ascontiguousarray(_synthesis_rows(np.ascontiguousarray(a.T), shape[1]))
+    return _synthesis_rows(_synthesis_cols(np.ascontiguousarray(s, np.float32), shape[0]), shape[1])
 
 
 def approximations(f: np.ndarray, level: int) -> list[np.ndarray]:
@@ -238,20 +291,22 @@ def _block_stats(f, p, pr, valid, b):
         se[:] = 0.0
         n[:] = 0
         for r in range(i * b, min(h, i * b + b)):
-            for c in range(w):
-                j = c // b
-                if valid[r, c]:
-                    sp[j] += p[r, c]
-                    d = f[r, c] - pr[r, c]
-                    se[j] += d * d
-                    n[j] += 1
-                    v = f[r, c]
-                    if v < fmin:
-                        fmin = v
-                    if v > fmax:
-                        fmax = v
-                else:
-                    allv[i, j] = False
+            for j in range(wb):
+                a_sp, a_se, a_n = 0.0, 0.0, 0
+                for c in range(j * b, min(w, j * b + b)):
+                    if valid[r, c]:
+                        v = f[r, c]
+                        a_sp += p[r, c]
+                        dd = v - pr[r, c]
+                        a_se += dd * dd
+                        a_n += 1
+                        fmin = min(fmin, v)
+                        fmax = max(fmax, v)
+                    else:
+                        allv[i, j] = False
+                sp[j] += a_sp
+                se[j] += a_se
+                n[j] += a_n
         for j in range(wb):
             if n[j] > 0:
                 z[i, j] = sp[j] / n[j]
@@ -269,6 +324,13 @@ def block_stats(f: np.ndarray, p: np.ndarray, pr: np.ndarray, valid: np.ndarray,
 
     Returns ``(z (Hb, Wb) f32, rough (Hb, Wb) f32, all_valid (Hb, Wb) bool, sum_e2, n, fmin, fmax)``.
     """
+    if b == 1:  # full resolution: nothing to reduce
+        e = np.abs(np.asarray(f, np.float32) - pr)
+        e2 = float(np.sum(np.square(e[valid], dtype=np.float64)))
+        fv = f[valid]
+        fmin, fmax = (float(fv.min()), float(fv.max())) if fv.size else (np.inf, -np.inf)
+        return (np.where(valid, p, np.nan).astype(np.float32), np.where(valid, e, np.nan).astype(np.float32),
+                valid.copy(), e2, int(fv.size), fmin, fmax)
     return _block_stats(np.ascontiguousarray(f, np.float32), np.ascontiguousarray(p, np.float32),
                         np.ascontiguousarray(pr, np.float32), np.ascontiguousarray(valid), int(b))
 
