@@ -21,8 +21,8 @@ START ?= -122.2808,37.3215
 GOAL  ?= -122.2797,37.3210
 # Geoid undulation N (m) of the log's area: ellipsoidal = orthometric + N (-32 for the samples).
 GEOID ?= -32.0
-# Extra options per stage, e.g. PLAN_GLOBAL_OPTS="--weights 1,0.5,0.2"
-PLAN_GLOBAL_OPTS ?=
+# Extra options per stage (the sample flight flew 25-28 m above ground).
+PLAN_GLOBAL_OPTS ?= --agl 25
 RISKMAP_OPTS     ?=
 PLAN_LOCAL_OPTS  ?=
 

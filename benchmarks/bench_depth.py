@@ -116,7 +116,7 @@ def bench_accuracy(name, flight_dir, max_frames=None, every=5):
     print(f"{'frame':>5} {'finite':>7} {'cover10':>8} {'med_all':>8} {'med_conf':>9} {'cal2':>6} "
           f"{'cal1':>6} {'cal2_c':>7} | {'DIS_med_all':>11} {'DIS_med_conf':>12}")
     for fr in log.frames(max_frames=max_frames):
-        res = est.update(fr.image, fr.T_enu_cam)
+        res = est.update(fr.image, fr.T_motion_cam)
         i = truth_index(truth, fr.stamp)
         if i is None:
             continue
@@ -125,7 +125,7 @@ def bench_accuracy(name, flight_dir, max_frames=None, every=5):
         dm_all = dm_conf = np.nan
         if prev is not None:
             flow = dis.calc(fr.image, prev[0], None)  # current -> previous
-            Zd = triangulate_flow(flow, cam.K, prev[1], fr.T_enu_cam)
+            Zd = triangulate_flow(flow, cam.K, prev[1], fr.T_motion_cam)
             ok = np.isfinite(Zd) & np.isfinite(Zt)
             rel_d = np.abs(Zd - Zt) / Zt
             dm_all = np.median(rel_d[ok]) if ok.any() else np.nan
@@ -134,7 +134,7 @@ def bench_accuracy(name, flight_dir, max_frames=None, every=5):
             if fr.index >= 10:
                 agg["dis_rel_all"].append(rel_d[ok])
                 agg["dis_rel_conf"].append(rel_d[c2])
-        prev = (fr.image, fr.T_enu_cam)
+        prev = (fr.image, fr.T_motion_cam)
         m.update(frame=fr.index, dis_all=dm_all, dis_conf=dm_conf)
         rows.append(m)
         if fr.index >= 10:
@@ -165,28 +165,29 @@ def bench_speed(name, flight_dir, max_frames=40):
 
     log, ms = open_pipeline(flight_dir / "flight.mcap")
     cam = log.camera
-    frames = [(f.image, f.T_enu_cam) for f in log.frames(max_frames=max_frames)]
+    frames = [(f.image, f.T_motion_cam) for f in log.frames(max_frames=max_frames)]
     est = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=ms)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for img, T in frames:
         est.update(img, T)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     n = len(frames)
     stages = ", ".join(f"{k} {1e3 * v / n:.2f} ms" for k, v in est.timings.items())
-    print(f"   depth stage {cam.width}x{cam.height}: {n / dt:.1f} frames/s "
-          f"({1e3 * dt / n:.1f} ms/frame: {stages})")
+    print(f"   depth stage {cam.width}x{cam.height}: {n / dt:.1f} frames/s wall, {n / dc:.1f} frames/s of "
+          f"CPU time ({1e3 * dt / n:.1f} ms/frame wall: {stages})")
     g = [cv2.GaussianBlur(f[0], (0, 0), 0.5) for f in frames]
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for a, b in zip(frames[1:], frames[:-1], strict=True):
         dis.calc(a[0], b[0], None)
-    t_dis = (time.perf_counter() - t0) / (n - 1)
-    t0 = time.perf_counter()
+    t_dis = (time.process_time() - t0) / (n - 1)
+    t0 = time.process_time()
     for a, b in zip(g[1:], g[:-1], strict=True):
         cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 3, 15, 3, 5, 1.2, 0)
-    t_fb = (time.perf_counter() - t0) / (n - 1)
-    print(f"   peers {cam.width}x{cam.height}: DIS MEDIUM {1 / t_dis:.1f} frames/s, "
-          f"Farneback {1 / t_fb:.1f} frames/s (flow only, no depth, no variance)")
+    t_fb = (time.process_time() - t0) / (n - 1)
+    print(f"   peers {cam.width}x{cam.height} (CPU time): DIS MEDIUM {1 / t_dis:.1f} frames/s, "
+          f"Farneback {1 / t_fb:.1f} frames/s (flow only, no depth, no variance); "
+          f"ours/DIS = {t_dis / (dc / n):.2f}, ours/Farneback = {t_fb / (dc / n):.2f}")
 
 
 def bench_process(flight_dir, max_frames=None):

@@ -39,6 +39,7 @@ Run:  .venv/bin/python benchmarks/bench_riskmap.py samples/flight.mcap [more.mca
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -156,6 +157,7 @@ class OctoMapBaseline:
         # so OctoMap's voxels coincide with the grid's cells)
         self.offset = np.array([spec.west, spec.south, spec.z_bottom], float)
         self.seconds = 0.0
+        self.cpu_seconds = 0.0
         self.frames = 0
 
     def insert(self, depth, usable, K, T):
@@ -165,8 +167,10 @@ class OctoMapBaseline:
         rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(d)], 1)
         pts = (rays * d[:, None]) @ T[:3, :3].T + T[:3, 3] - self.offset
         t0 = time.perf_counter()
+        c0 = time.process_time()
         self.tree.insertPointCloud(np.ascontiguousarray(pts), T[:3, 3] - self.offset, maxrange=self.max_range)
         self.seconds += time.perf_counter() - t0
+        self.cpu_seconds += time.process_time() - c0
         self.frames += 1
 
     def probability(self) -> np.ndarray:
@@ -249,9 +253,10 @@ def run_flight(log_path: Path, args) -> dict:
     vis = np.zeros(np.prod(spec.shape), np.uint16)  # unoccluded views within --max-range
     vis_near = np.zeros(np.prod(spec.shape), np.uint16)  # ... within --score-range
     in_frustum = np.zeros(np.prod(spec.shape), bool)
+    min_s = np.full(np.prod(spec.shape), np.inf, np.float32)  # least depth behind the true surface
     rng = np.random.default_rng(args.seed)
     est = EstimatedDepth(log_path, n) if args.depth == "estimated" else None
-    t_update = []
+    t_update, c_update = [], []
     diag = np.sqrt(3) / 2 * spec.cell
     cache = None
     if args.cache is not None:
@@ -278,6 +283,7 @@ def run_flight(log_path: Path, args) -> dict:
             gidx, z, pix = pr
             in_frustum[gidx] = True
             s_true = z - d_true.ravel()[pix]
+            min_s[gidx] = np.minimum(min_s[gidx], s_true)
             ok = s_true <= diag
             seen = gidx[ok]
             vis[seen] = np.minimum(vis[seen], 65534) + 1
@@ -289,9 +295,10 @@ def run_flight(log_path: Path, args) -> dict:
         if pr_used is not None:
             in_frustum[pr_used[0]] = True
         ps = 0.0 if cov is None else cov[i]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rm.update(depth, var, K, T_use[i], ps)
         t_update.append(time.perf_counter() - t0)
+        c_update.append(time.process_time() - c0)
         if octo is not None:
             sig = np.sqrt(var)
             usable = (depth > 0) & np.isfinite(depth) & (sig <= args.sigma_max) & (sig <= 0.15 * depth + spec.cell)
@@ -323,9 +330,16 @@ def run_flight(log_path: Path, args) -> dict:
             res[f"{name}_detection{tag}"] = frac(m, det_set)
             res[f"{name}_false_alarm3{tag}"] = frac(m, fa3)
             res[f"{name}_false_alarm1{tag}"] = frac(m, fa1)
+        if "octomap" in maps and fa3.any() and det_set.any():
+            # OctoMap's detection when its threshold is raised until its false alarms match uavnav's
+            fa_u = res[f"uavnav_false_alarm3{tag}"]
+            t = float(np.quantile(maps["octomap"][fa3], 1.0 - fa_u))
+            res[f"octomap_matched_threshold{tag}"] = t
+            res[f"octomap_detection_at_matched_fa{tag}"] = float(np.mean(maps["octomap"][det_set] > t))
+            res[f"octomap_fa_at_matched{tag}"] = float(np.mean(maps["octomap"][fa3] > t))
     p0 = rm.prior.ravel()
     never = ~in_frustum
-    hidden = in_frustum & (vis == 0)
+    hidden = in_frustum & (min_s > 4 * args.xi + 2 * spec.cell)  # always deep behind a surface
     res["unseen_never_in_frustum_max_dev"] = float(np.max(np.abs(R[never] - p0[never]))) if never.any() else 0.0
     res["unseen_hidden_frac_within_0.01"] = (float(np.mean(np.abs(R[hidden] - p0[hidden]) < 0.01))
                                              if hidden.any() else 1.0)
@@ -335,8 +349,12 @@ def run_flight(log_path: Path, args) -> dict:
     res["uavnav_update_ms_mean"] = 1e3 * tu.mean()
     res["uavnav_update_ms_median"] = 1e3 * np.median(tu)
     res["uavnav_frames_per_s"] = 1.0 / tu.mean()
+    cu = np.array(c_update[1:])  # the first call includes loading the compiled kernel
+    res["uavnav_update_cpu_ms_mean"] = 1e3 * cu.mean()
+    res["uavnav_cpu_frames_per_s"] = 1.0 / cu.mean()
     if octo is not None:
         res["octomap_insert_ms_mean"] = 1e3 * octo.seconds / max(octo.frames, 1)
+        res["octomap_insert_cpu_ms_mean"] = 1e3 * octo.cpu_seconds / max(octo.frames, 1)
     return res
 
 
@@ -356,8 +374,8 @@ def main(argv=None) -> int:
     ap.add_argument("--p-min", type=float, default=0.02, help="lower clamp of the sensor model p")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-octomap", dest="octomap", action="store_false")
-    ap.add_argument("--footprint", action="store_true",
-                    help="sample the depth over the cell's footprint and the pose uncertainty (slower)")
+    ap.add_argument("--centre-only", dest="footprint", action="store_false",
+                    help="the paper's centre-pixel comparison only (no footprint / pose sampling; faster)")
     ap.add_argument("--cache", default=None, help="directory to cache the rendered true depth maps in")
     args = ap.parse_args(argv)
     for log in args.logs:
@@ -376,14 +394,21 @@ def main(argv=None) -> int:
                     print(f"    {name:8s} detection {100 * r[f'{name}_detection{tag}']:6.2f} %   false alarms "
                           f"{100 * r[f'{name}_false_alarm3{tag}']:5.2f} % (>=3 views), "
                           f"{100 * r[f'{name}_false_alarm1{tag}']:5.2f} % (>=1 view)")
+            if f"octomap_matched_threshold{tag}" in r:
+                print(f"    octomap with its threshold raised to R > {r['octomap_matched_threshold' + tag]:.3f} "
+                      f"(false alarms {100 * r['octomap_fa_at_matched' + tag]:.2f} %): detection "
+                      f"{100 * r['octomap_detection_at_matched_fa' + tag]:.2f} %")
         print(f"  unseen: never-in-frustum cells max |R-R0| = {r['unseen_never_in_frustum_max_dev']:.2g}; "
-              f"in frustum but never unoccluded: {100 * r['unseen_hidden_frac_within_0.01']:.2f} % within 0.01 "
-              "of the prior")
-        line = (f"  speed: uavnav update {r['uavnav_update_ms_mean']:.2f} ms/frame mean "
-                f"({r['uavnav_update_ms_median']:.2f} median) = {r['uavnav_frames_per_s']:.0f} frames/s")
+              f"always hidden deeper than 4 xi + 2 cells behind the true surface: "
+              f"{100 * r['unseen_hidden_frac_within_0.01']:.2f} % within 0.01 of the prior")
+        line = (f"  speed: uavnav update {r['uavnav_update_ms_mean']:.2f} ms/frame wall mean "
+                f"({r['uavnav_update_ms_median']:.2f} median) = {r['uavnav_frames_per_s']:.0f} frames/s; "
+                f"CPU {r['uavnav_update_cpu_ms_mean']:.2f} ms/frame = {r['uavnav_cpu_frames_per_s']:.0f} frames/s "
+                f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
         if "octomap_insert_ms_mean" in r:
-            line += (f"; octomap insertPointCloud {r['octomap_insert_ms_mean']:.1f} ms/frame "
-                     f"(ratio {r['octomap_insert_ms_mean'] / r['uavnav_update_ms_mean']:.1f}x)")
+            line += (f"\n  octomap insertPointCloud {r['octomap_insert_ms_mean']:.1f} ms/frame wall, "
+                     f"{r['octomap_insert_cpu_ms_mean']:.1f} ms CPU (all its OpenMP threads); wall ratio "
+                     f"octomap/uavnav {r['octomap_insert_ms_mean'] / r['uavnav_update_ms_mean']:.1f}x")
         print(line)
     return 0
 

@@ -74,10 +74,11 @@ def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, flo
     """Condition the odometry for depth; return the frame-to-frame motion error and a note.
 
     With a twist in the odometry (nav_msgs/Odometry): complementary filter of pose and
-    twist over ``tau`` s (:meth:`FlightLog.fuse_twist`); the relative motion error over
-    ``image_dt`` s is the integrated twist noise plus the pull towards the noisy pose:
-    sigma^2 = s_v^2 dt image_dt + (alpha s_pose)^2 image_dt / dt + (v_drift image_dt)^2, with
-    v_drift the slow pose-velocity error (pose derivative vs twist). Without twist: the
+    twist over ``tau`` s (:meth:`FlightLog.fuse_twist`) for the attitude, dead reckoning
+    with the twist for the frame-to-frame translation (``Frame.T_motion_cam``); the
+    relative motion error over ``image_dt`` s is the integrated twist noise (translation:
+    s_v^2 dt image_dt) plus, for the rotation, the pull towards the noisy pose
+    ((alpha s_att)^2 image_dt / dt). Without twist: the
     positions are smoothed (Savitzky-Golay over ``tau`` s) and the attitude is used as
     logged; the error comes from the odometry's own high-frequency noise, estimated
     from the data. Floors (2 mm, 0.1 mrad) stand for the slow drift.
@@ -87,9 +88,9 @@ def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, flo
     info = log.fuse_twist(tau) if tau > 0 else None
     if info is not None and np.isfinite(info["lin"]) and np.isfinite(info["pos"]):
         n = max(image_dt / info["dt"], 1.0)
-        drift = info["drift"] if np.isfinite(info["drift"]) else 0.0
-        st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["pos"]) ** 2 * n
-                     + (drift * image_dt) ** 2)
+        # the depth stage uses the dead-reckoned translation (twist integral) and the fused
+        # attitude (twist integral pulled towards the pose)
+        st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt)
         sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["att"]) ** 2 * n)
         note = f"odometry pose fused with its twist (tau {tau:g} s)"
         return (max(float(st), 0.002), max(float(sr), 1e-4)), note
@@ -233,7 +234,8 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
             sinks += [stack.enter_context(s) for s in more]
             with progress(length=n_total, label="depth") as bar:
                 for fr in flog.frames(max_frames=max_frames):
-                    res = est.update(fr.image, fr.T_enu_cam, fr.pose_cov)
+                    T_motion = fr.T_motion_cam if fr.T_motion_cam is not None else fr.T_enu_cam
+                    res = est.update(fr.image, T_motion, fr.pose_cov)
                     T_map_cam = enu_pose_to_map(frame, fr.T_enu_cam)
                     ts = time.perf_counter()
                     for s in sinks:

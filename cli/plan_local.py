@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import time
@@ -247,33 +248,34 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
                   discount=discount, slip=slip, cruise_speed_mps=cruise_speed, max_accel_mps2=max_accel,
                   min_turn_radius_m=min_turn_radius, dt_s=dt, ground=ground_src)
 
-    if png:
-        from uavnav.plot_local import plot_local
-
-        plot_local(png, ctx.risk, spec, ground, risk_threshold, wps, pts, traj.geometry, agl,
-                   title=f"plan-local: {traj.length:.0f} m, max R crossed {max_risk:.2f}, "
-                         f"min clearance {clear:.1f} m, {len(traj.stops)} stop-and-turn corners")
-    if csv_path:
-        from uavnav.fileio import atomic_open
-
-        with atomic_open(csv_path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(["t", "x", "y", "z", "lat", "lon", "alt", "speed"])
-            for n in range(len(traj.t)):
-                w.writerow([f"{traj.t[n]:.3f}", f"{traj.xyz[n, 0]:.3f}", f"{traj.xyz[n, 1]:.3f}",
-                            f"{traj.xyz[n, 2]:.3f}", f"{lat[n]:.8f}", f"{lon[n]:.8f}",
-                            f"{traj.xyz[n, 2]:.3f}", f"{traj.speed[n]:.3f}"])
-    if qgc_plan:
-        from uavnav.missions import write_qgc_plan
-
-        write_qgc_plan(qgc_plan, vlon, vlat, traj.vertices[:, 2], cruise_speed=cruise_speed)
     doc = _geojson(spec, traj, lon, lat, vlon, vlat, clon, clat, cells, pts, ctx.risk, geoid_offset,
                    summary, params, legs, events)
-    from uavnav.fileio import atomic_open
+    from uavnav.fileio import atomic_path
+    from uavnav.missions import write_qgc_plan
 
-    with atomic_open(output, "w") as fh:
-        json.dump(doc, fh, indent=1)
-        fh.write("\n")
+    # every output goes to a temporary file first; all are renamed together only if all succeed
+    with contextlib.ExitStack() as stack:
+        tmp = {name: stack.enter_context(atomic_path(p)) for name, p in
+               (("png", png), ("csv", csv_path), ("plan", qgc_plan), ("json", output)) if p}
+        if png:
+            from uavnav.plot_local import plot_local
+
+            plot_local(tmp["png"], ctx.risk, spec, ground, risk_threshold, wps, pts, traj.geometry, agl,
+                       title=f"plan-local: {traj.length:.0f} m, max R crossed {max_risk:.2f}, "
+                             f"min clearance {clear:.1f} m, {len(traj.stops)} stop-and-turn corners")
+        if csv_path:
+            with open(tmp["csv"], "w", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(["t", "x", "y", "z", "lat", "lon", "alt", "speed"])
+                for n in range(len(traj.t)):
+                    w.writerow([f"{traj.t[n]:.3f}", f"{traj.xyz[n, 0]:.3f}", f"{traj.xyz[n, 1]:.3f}",
+                                f"{traj.xyz[n, 2]:.3f}", f"{lat[n]:.8f}", f"{lon[n]:.8f}",
+                                f"{traj.xyz[n, 2]:.3f}", f"{traj.speed[n]:.3f}"])
+        if qgc_plan:
+            write_qgc_plan(tmp["plan"], vlon, vlat, traj.vertices[:, 2], cruise_speed=cruise_speed)
+        with open(tmp["json"], "w") as fh:
+            json.dump(doc, fh, indent=1)
+            fh.write("\n")
 
     echo(f"plan-local: {len(plans)} leg(s) on a {spec.nx}x{spec.ny}x{spec.nz} risk map of {spec.cell:g} m "
          f"cells; trajectory {traj.length:.0f} m (DP cells {discrete_len:.0f} m, {len(cells)} cells -> "

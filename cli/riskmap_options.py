@@ -54,7 +54,7 @@ class RiskMapOptions:
     sigma_max: float = 4.0
     z_margin: float = 20.0
     snapshot_every: float = 1.0
-    footprint: bool = False
+    footprint: bool = True
 
 
 _OPTIONS = [
@@ -87,10 +87,10 @@ _OPTIONS = [
                  show_default=True, help="Skip depth pixels whose standard deviation exceeds this (m)."),
     click.option("--z-margin", type=click.FloatRange(min=0), default=RiskMapOptions.z_margin, show_default=True,
                  help="The altitude axis extends this far (m) above the highest flight altitude."),
-    click.option("--footprint/--no-footprint", default=False, show_default=True,
-                 help="Compare each cell with the depth over its image footprint widened by the pose "
-                      "uncertainty (5 samples, averaged) instead of the centre pixel only: more robust at "
-                      "depth edges, about 3x slower."),
+    click.option("--footprint/--centre-only", default=True, show_default=True,
+                 help="Compare each cell with the depth at 5 points of its image footprint widened by the "
+                      "pose uncertainty (sensor model averaged) or, --centre-only, at its centre pixel only "
+                      "(the paper's method: ~2-3x faster, misses more obstacles at depth edges)."),
     click.option("--snapshot-every", type=click.FloatRange(min=0), default=RiskMapOptions.snapshot_every,
                  show_default=True,
                  help="Seconds of log time between risk-map snapshots in OUTDIR/riskmap.mcap (0: final only)."),

@@ -187,3 +187,16 @@ def test_plan_local_on_the_samples_with_a_real_riskmap_mcap(tmp_path, samples):
     kij = spec.world_to_index(xyz)
     assert spec.contains_index(kij).all()
     assert not ((terrain + obstacle)[tuple(kij.T)] > 0).any()
+
+
+def test_outputs_are_all_or_nothing(tmp_path):
+    spec, _ = make_world(tmp_path)
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
+    (tmp_path / "local.csv").write_text("OLD")
+    (tmp_path / "blocker").write_text("a file where a directory should be")
+    res = run([tmp_path / "riskmap.tif", "--route", route, "-o", tmp_path / "blocker" / "local.geojson",
+               "--csv", tmp_path / "local.csv", "--png", tmp_path / "local.png"])
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    assert (tmp_path / "local.csv").read_text() == "OLD"  # the old output is untouched
+    assert not (tmp_path / "local.png").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary files left

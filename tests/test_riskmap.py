@@ -215,7 +215,7 @@ def test_update_matches_per_cell_brute_force_and_touches_only_the_frustum_block(
     spec = cell_grid(-10.0, -20.0, 0.0, 30, 24, 12)
     rng = np.random.default_rng(1)
     prior = rng.uniform(0.1, 0.6, spec.shape).astype(np.float32)
-    rm = RiskMap(spec, prior, xi=1.5, max_range=60.0, engine=engine)
+    rm = RiskMap(spec, prior, xi=1.5, max_range=60.0, engine=engine, footprint=False)
     T = look_at((-6.0, -15.0, 18.0), (30.0, 10.0, 2.0))
     depth = render_depth(T, [(20.0, 0.0, 0.0, 26.0, 6.0, 12.0)], ground_z=1.0)
     var = (0.05 + 0.002 * np.nan_to_num(depth, posinf=0) ** 2).astype(np.float32)
@@ -250,7 +250,7 @@ def test_pose_uncertainty_softens_the_update(engine):
     T = look_at((0.13, 0.37, 0.21), (1.0, 0.3711, 0.2107))  # off the cell lattice: no rounding ties
     depth = render_depth(T, [wall])
     var = np.full(depth.shape, 0.1**2)
-    kw = dict(r_clamp=(1e-4, 1 - 1e-4), p_clamp=(1e-4, 1 - 1e-4), engine=engine)
+    kw = dict(r_clamp=(1e-4, 1 - 1e-4), p_clamp=(1e-4, 1 - 1e-4), engine=engine, footprint=False)
     sharp, soft = RiskMap(spec, 0.3, **kw), RiskMap(spec, 0.3, **kw)
     sharp.update(depth, var, K_TEST, T, pose_sigma=0.0)
     cov = np.diag([1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4])

@@ -136,3 +136,53 @@ def test_riskmap_options_and_sink_factory(tmp_path):
     with pytest.raises(InputError):
         make_riskmap_sink(RiskMapOptions(), crs=CRS, outdir=tmp_path)
     assert W_TEST == 320 and H_TEST == 240
+
+
+def test_end_to_end_on_the_samples_against_simulator_truth(samples, tmp_path):
+    """True depth of the sample flight + depth-from-motion-like noise -> sink -> files; scored vs truth."""
+    from uavnav.truth import Truth
+
+    truth = Truth.load(samples / "flight.truth.npz")
+    n = 60  # the first 6 s of the flight
+    opts = RiskMapOptions(max_range=100.0)
+    traj = truth.T_map_cam[:n, :3, 3]
+    sink = make_riskmap_sink(opts, dem_path=samples / "dem.tif", trajectory=traj, crs=truth.crs,
+                             outdir=tmp_path, png=tmp_path / "riskmap.png")
+    spec = sink.spec
+    rng = np.random.default_rng(0)
+    vis = np.zeros(spec.shape, np.uint16)
+    xyz = np.stack(np.meshgrid(spec.z_centers(), spec.y_centers(), spec.x_centers(), indexing="ij")[::-1], -1)
+    with sink:
+        for i in range(n):
+            d = truth.depth(i)
+            rho = 1.0 / d + 3e-4 * rng.standard_normal(d.shape)
+            depth = np.where(np.isfinite(d), 1.0 / rho, np.nan).astype(np.float32)
+            var = (3e-4 * depth.astype(float) ** 2) ** 2
+            sink.update(truth.stamps[i], depth, var, truth.K, truth.T_map_cam[i], None)
+            if i % 3 == 0:  # which cells the camera truly saw unoccluded (every third frame)
+                Ti = np.linalg.inv(truth.T_map_cam[i])
+                pc = xyz @ Ti[:3, :3].T + Ti[:3, 3]
+                z = pc[..., 2]
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    u = np.rint(truth.K[0, 0] * pc[..., 0] / z + truth.K[0, 2])
+                    v = np.rint(truth.K[1, 1] * pc[..., 1] / z + truth.K[1, 2])
+                ok = (z > 1) & (z < 80) & (u >= 0) & (u < truth.width) & (v >= 0) & (v < truth.height)
+                dd = np.full(z.shape, -np.inf)
+                dd[ok] = d[v[ok].astype(int), u[ok].astype(int)]
+                vis += ok & (z - dd <= 1.8)
+    s = sink.summary()
+    assert s["frames_used"] == n and s["snapshots"] >= 6
+    data = read_riskmap(tmp_path / "riskmap.tif")
+    assert data.spec == spec and "exp(-h/" in data.tags["UAVNAV_PRIOR_MODEL"]
+    terr, obst = truth.occupancy(spec)
+    seen_obst = (obst >= 0.5) & (vis >= 2)
+    seen_free = (terr == 0) & (obst == 0) & (vis >= 2)
+    assert seen_obst.sum() > 50 and seen_free.sum() > 5000
+    detection = np.mean(data.risk[seen_obst] > 0.8)
+    false_alarm = np.mean(data.risk[seen_free] > 0.8)
+    assert detection > 0.8, detection
+    assert false_alarm < 0.01, false_alarm
+    # under the terrain, unseen: the DEM prior
+    assert np.all(data.risk[(terr == 1) & (sink.map.observations == 0)] > 0.95)
+    snaps = list(iter_snapshots(tmp_path / "riskmap.mcap"))
+    np.testing.assert_array_equal(snaps[-1].risk, data.risk)

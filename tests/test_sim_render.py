@@ -245,3 +245,29 @@ def test_obstacle_texture_is_anchored_whatever_the_culling():
     on_b = r1.kind == CYLINDER
     assert on_b.sum() > 200 and np.array_equal(on_b, r2.kind == CYLINDER)
     np.testing.assert_array_equal(r1.radiance, r2.radiance)
+
+
+def test_cast_shadows_match_the_geometry():
+    box = Box(W0 + 500.0, N0 - 500.0, 6.0, 4.0, 0.0, -1.0, 15.0)
+    world = plane_world(c=0.0, obstacles=[box])
+    sun = np.array([0.5, 0.3, 0.6])
+    sun /= np.linalg.norm(sun)
+    kw = dict(sun=sun, ambient=0.35, haze_range=1e12)
+    T = look_at([W0 + 480.0, N0 - 520.0, 80.0], [W0 + 495.0, N0 - 505.0, 0.0])
+    lit = Scene(world, shadows=False, **kw).render(CAM, T)
+    sh = Scene(world, shadows=True, **kw).render(CAM, T)
+    ground = lit.kind == TERRAIN
+    # Ground point of each pixel, then an analytic slab test of the ray towards the sun.
+    r, cz = rays_map(CAM, T)
+    p = T[:3, 3] + r * (lit.depth / cz)[..., None]
+    lo = np.array([box.cx - box.hx, box.cy - box.hy, box.z_base])
+    hi = np.array([box.cx + box.hx, box.cy + box.hy, box.z_top])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - p) / sun, (hi - p) / sun
+    tn = np.minimum(t1, t2).max(axis=-1)
+    tf = np.maximum(t1, t2).min(axis=-1)
+    shadowed = (tn < tf) & (tf > 0)
+    assert (ground & shadowed).sum() > 100 and (ground & ~shadowed).sum() > 100
+    ratio = sh.radiance[ground] / lit.radiance[ground]
+    expected = np.where(shadowed[ground], 0.35 / (0.35 + 0.65 * sun[2]), 1.0)
+    assert np.mean(np.abs(ratio - expected) < 1e-4) > 0.995

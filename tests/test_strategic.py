@@ -14,7 +14,7 @@ from uavnav import wavelets as wv
 from uavnav.costs import CellFields, eq1_objective, path_cost
 from uavnav.dem import Dem
 from uavnav.errors import InputError, NoPathError
-from uavnav.graphsearch import dense_graph, shortest_path
+from uavnav.graphsearch import dense_graph, grid_graph, shortest_path
 from uavnav.strategic import TerrainModel, lift_path, plan_route, rdp, select_waypoints
 
 X0, Y0 = 560000.0, 4130000.0
@@ -262,3 +262,37 @@ def test_bad_arguments(tmp_path):
             plan_route(d, s, g, level=9)
         with pytest.raises(InputError, match="same DEM cell"):
             plan_route(d, s, s)
+
+
+@pytest.mark.parametrize("climb", [0.0, 1.0, 2.5])
+def test_fast_edge_kernel_equals_generic_objectives(climb):
+    rng = np.random.default_rng(5)
+    valid = rng.random((30, 40)) > 0.2
+    g = dense_graph(valid)
+    f = CellFields(rng.uniform(0, 300, g.size), rng.uniform(0, 4, g.size), 12.0, 17.0)
+    obj = eq1_objective((0.7, 1.3, 0.4), 2.0, 10.0, 250.0, climb_weight=climb)
+    np.testing.assert_allclose(obj.edge_weights(g, f), obj.edge_weights(g, f, fast=False), rtol=1e-12)
+    # the dense graph matches the generic (sorted-key) construction
+    g2 = grid_graph(*np.nonzero(valid))
+    np.testing.assert_array_equal(g.nbr, g2.nbr)
+
+
+def test_refined_close_to_optimum_large(tmp_path):
+    """The benchmark's claim at 1024^2 without scikit-image: refinement from level 3 stays
+    within 5 % of the exact full-resolution optimum of the same objective."""
+    n = 1024
+    rng = np.random.default_rng(11)
+    k = np.hypot(*np.meshgrid(np.fft.fftfreq(n), np.fft.rfftfreq(n), indexing="ij"))
+    k[0, 0] = 1
+    spec = k ** -2.1 * np.exp(2j * np.pi * rng.random(k.shape))
+    spec[0, 0] = 0
+    z = np.fft.irfft2(spec, s=(n, n))
+    z = 1200 * (z - z.min()) / np.ptp(z)
+    p = write_tif(tmp_path / "big.tif", z, transform=from_origin(X0, Y0, 10.0, 10.0))
+    with Dem(p) as d:
+        s = (X0 + 40.5 * 10, Y0 - 40.5 * 10)
+        g = (X0 + 990.5 * 10, Y0 - 1000.5 * 10)
+        full = plan_route(d, s, g, level=0, rough_level=3, climb_weight=0.0)
+        ref = plan_route(d, s, g, level=3, climb_weight=0.0)
+    assert full.stats["cost"] <= ref.stats["cost"] + 1e-6
+    assert ref.stats["cost"] <= 1.05 * full.stats["cost"]

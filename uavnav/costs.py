@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from .errors import InputError
@@ -128,6 +129,26 @@ class Altitude(_CellTerm):
         return np.maximum(fields.z.astype(np.float64) - self.z_min, 0.0) / self.z_range
 
 
+@nb.njit(cache=True)
+def _eq1_edges(nbr, q, z, planar, a1, k):
+    """w[u, n] = a1 sqrt(L^2 + (k dz)^2) + L (q_u + q_v) / 2 (inf where no neighbour)."""
+    kn = nbr.shape[0]
+    w = np.empty((kn, 8), np.float64)
+    for u in range(kn):
+        for n in range(8):
+            v = nbr[u, n]
+            if v < 0:
+                w[u, n] = np.inf
+                continue
+            pl = planar[n]
+            d = pl
+            if k != 0.0:
+                dz = k * (z[v] - z[u])
+                d = np.sqrt(pl * pl + dz * dz)
+            w[u, n] = a1 * d + pl * 0.5 * (q[u] + q[v])
+    return w
+
+
 class WeightedSum:
     """``sum_i a_i * objective_i``: the combined edge weights the search minimises."""
 
@@ -139,8 +160,20 @@ class WeightedSum:
             raise InputError("at least one cost weight must be > 0")
         self.terms = [(float(a), o) for a, o in terms if a > 0]
 
-    def edge_weights(self, graph: GridGraph, fields: CellFields) -> np.ndarray:
-        """(K, 8) float64 edge costs, ``inf`` where there is no neighbour."""
+    def edge_weights(self, graph: GridGraph, fields: CellFields, fast: bool = True) -> np.ndarray:
+        """(K, 8) float64 edge costs, ``inf`` where there is no neighbour.
+
+        With ``fast`` (default) the eq. (1) terms are evaluated by one numba kernel; any
+        other objective goes through the generic vectorised path (the same sums).
+        """
+        dist = [(a, o) for a, o in self.terms if isinstance(o, Distance)]
+        if fast and all(isinstance(o, (Distance, _CellTerm)) for _, o in self.terms) and len(dist) <= 1:
+            q = np.zeros(len(fields.z))
+            for a, o in self.terms:
+                if isinstance(o, _CellTerm):
+                    q += a * o.q(fields)
+            a1, k = (dist[0][0], dist[0][1].k) if dist else (0.0, 0.0)
+            return _eq1_edges(graph.nbr, q, np.asarray(fields.z, np.float64), _planar(fields), a1, k)
         # Terms of the form L (q_u + q_v) / 2 are summed per cell first (same sum, fewer
         # (K, 8) temporaries: the coarse grids have ~250k cells).
         cell = [(a, o) for a, o in self.terms if isinstance(o, _CellTerm)]

@@ -71,20 +71,39 @@ def grid_graph(rows, cols) -> GridGraph:
     return g
 
 
-def dense_graph(valid: np.ndarray) -> GridGraph:
-    """Graph of the ``True`` cells of a (H, W) mask (index image, no sorting)."""
+@nb.njit(cache=True)
+def _dense_nbr(valid, offsets):
     h, w = valid.shape
-    r, c = np.nonzero(valid)
+    idx = np.full((h + 2, w + 2), -1, np.int32)
+    n = 0
+    for r in range(h):
+        for c in range(w):
+            if valid[r, c]:
+                idx[r + 1, c + 1] = n
+                n += 1
+    rows = np.empty(n, np.int64)
+    cols = np.empty(n, np.int64)
+    nbr = np.empty((n, 8), np.int32)
+    i = 0
+    for r in range(h):
+        for c in range(w):
+            if valid[r, c]:
+                rows[i] = r
+                cols[i] = c
+                for k in range(8):
+                    nbr[i, k] = idx[r + 1 + offsets[k, 0], c + 1 + offsets[k, 1]]
+                i += 1
+    return rows, cols, nbr
+
+
+def dense_graph(valid: np.ndarray) -> GridGraph:
+    """Graph of the ``True`` cells of a (H, W) mask, nodes in row-major order."""
+    h, w = valid.shape
+    r, c, nbr = _dense_nbr(np.ascontiguousarray(valid, np.bool_), OFFSETS)
     if r.size == 0:
         raise NoPathError("empty search region")
-    idx = np.full((h + 2, w + 2), -1, np.int32)
-    idx[r + 1, c + 1] = np.arange(r.size, dtype=np.int32)
-    nbr = np.empty((r.size, 8), np.int32)
-    for k, (dr, dc) in enumerate(OFFSETS):
-        nbr[:, k] = idx[r + 1 + dr, c + 1 + dc]
     stride = w + 2
-    return GridGraph(r.astype(np.int64), c.astype(np.int64), nbr, (r + 1).astype(np.int64) * stride + c + 1,
-                     stride)
+    return GridGraph(r, c, nbr, (r + 1) * stride + c + 1, stride)
 
 
 @nb.njit(cache=True, inline="always")

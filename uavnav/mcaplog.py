@@ -115,7 +115,9 @@ class Frame:
 
     stamp : s; image : (H, W) uint8 (or float32 0..255 for 16-bit sources), undistorted;
     T_enu_cam : (4, 4) camera optical frame -> ENU (m); pose_cov : (6, 6) odometry pose
-    covariance [x, y, z, roll, pitch, yaw] (m^2, rad^2) or None when the log has none.
+    covariance [x, y, z, roll, pitch, yaw] (m^2, rad^2) or None when the log has none;
+    T_motion_cam : (4, 4) camera pose in a locally consistent dead-reckoning frame (use
+    for frame-to-frame motion only; equals T_enu_cam without twist fusion).
     """
 
     index: int
@@ -124,6 +126,7 @@ class Frame:
     T_enu_cam: np.ndarray
     pose_cov: np.ndarray | None
     frame_id: str
+    T_motion_cam: np.ndarray | None = None
 
 
 @dataclass
@@ -890,9 +893,12 @@ class FlightLog:
         alpha = np.clip(dt / tau, 0.0, 1.0)
         qc = q_o[0].copy()
         pc = p_o[0].copy()
+        p_dr = np.empty_like(p_o)
+        p_dr[0] = p_o[0]
         for i in range(n - 1):  # a scalar recursion over odometry samples (not pixels)
             qm = _qmul(qc, dq[i])
             rm = _qrot(_qmul(qc, _qhalf(dq[i])), v_mid[i] * dt[i])
+            p_dr[i + 1] = p_dr[i] + rm
             pm = pc + rm
             qt = q_o[i + 1]
             if np.dot(qm, qt) < 0:
@@ -903,6 +909,10 @@ class FlightLog:
             pc = (1 - a) * pm + a * p_o[i + 1]
             p[i + 1], q[i + 1] = pc, qc
         self._odom_p, self._odom_q = p, q
+        # dead reckoning with the same attitude: its frame-to-frame translation is the
+        # body-frame velocity integral, free of the pose's crab error (heading error x
+        # track), which the positions keep at low frequency
+        self._odom_p_dr = p_dr
         var = self._twist_var
         nz = self.odometry_noise(1.0)
         if var is None:  # no twist covariance: residual of the twist itself
@@ -931,6 +941,21 @@ class FlightLog:
                 "drift": drift,
                 "pos": nz["pos"], "att": nz["att"], "dt": float(np.median(dt)),
                 "alpha": float(np.median(alpha))}
+
+    def motion_pose_at(self, stamps) -> np.ndarray:
+        """Camera-independent T_dr_base (N, 4, 4) in a dead-reckoning frame, for relative motion.
+
+        Positions integrated from the twist (after :meth:`fuse_twist`), orientation as in
+        :meth:`pose_at`. Only differences between nearby stamps are meaningful. Without
+        :meth:`fuse_twist` this is :meth:`pose_at`'s pose.
+        """
+        T, _cov, _ok = self.pose_at(stamps)
+        if getattr(self, "_odom_p_dr", None) is None:
+            return T
+        t = np.atleast_1d(np.asarray(stamps, float))
+        for i in range(3):
+            T[:, i, 3] = np.interp(t, self._odom_t, self._odom_p_dr[:, i])
+        return T
 
     def pose_at(self, stamps) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Interpolated odometry at ``stamps`` (s).
@@ -989,7 +1014,7 @@ class FlightLog:
             if maps is not None:
                 img = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR)
             fr = Frame(n_out, stamp, img, T[0] @ cam.T_base_cam, None if cov is None else cov[0],
-                       fid or cam.frame_id)
+                       fid or cam.frame_id, self.motion_pose_at([stamp])[0] @ cam.T_base_cam)
             n_out += 1
             return fr
 

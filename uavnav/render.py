@@ -14,7 +14,8 @@ One ray per pixel centre, cast from the camera's optical centre in the map frame
   (sub-millimetre). A ray that climbs faster than ``L`` never hits.
 * **boxes** (yawed) and **vertical cylinders**: analytic slab and quadratic tests.
 
-Shading: Lambertian with a directional sun plus ambient, albedo from a world-anchored
+Shading: Lambertian with a directional sun plus ambient, hard cast shadows (a ray
+towards the sun from each lit point, against terrain and all obstacles), albedo from a world-anchored
 multi-octave value-noise texture evaluated at the 3D hit point (different per
 material; octaves finer than two pixel footprints fade to their mean, so distant
 surfaces do not alias), a little atmospheric haze, a sky gradient where nothing is hit
@@ -389,9 +390,8 @@ def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
 
 @nb.njit(cache=True)
 def _render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, zmax,
-                   xmin, xmax, ymin, ymax, tile_lip, tile_max, tile, boxes, cyls, sun, ambient, haze_range,
-                   max_range,
-                   shade, out_img, out_depth, out_kind):
+                   xmin, xmax, ymin, ymax, tile_lip, tile_max, tile, boxes, cyls, all_boxes, all_cyls,
+                   sun, ambient, haze_range, max_range, shade, shadows, out_img, out_depth, out_kind):
     ox, oy, oz = o[0], o[1], o[2]
     pix = 1.0 / fx  # pixel angle at the centre, radians
     for v in range(height):
@@ -443,6 +443,17 @@ def _render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, 
                 lam = nxo * sun[0] + nyo * sun[1] + nzo * sun[2]
                 if lam < 0.0:
                     lam = 0.0
+                if shadows and lam > 0.0:
+                    # Shadow ray towards the sun from just above the surface; every obstacle
+                    # counts (not only those in front of the camera), so shadows do not pop.
+                    sx = px + 0.02 * nxo
+                    sy = py + 0.02 * nyo
+                    sz = pz + 0.02 * nzo
+                    tsh = _obstacles(all_boxes, all_cyls, sx, sy, sz, sun[0], sun[1], sun[2], max_range)[0]
+                    if tsh < max_range or _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax,
+                                                 tile_lip, tile_max, tile, sx, sy, sz, sun[0], sun[1],
+                                                 sun[2], max_range) < np.inf:
+                        lam = 0.0
                 val = 255.0 * alb * (ambient + (1.0 - ambient) * lam)
                 hz = 1.0 - np.exp(-t / haze_range)
                 out_img[v, u] = val * (1.0 - hz) + 190.0 * hz
@@ -478,10 +489,12 @@ class Scene:
         e-folding distance of the atmospheric haze, metres.
     max_range : float
         Rays longer than this (metres) see sky.
+    shadows : bool
+        Cast shadows (terrain and obstacles) from the sun: a second ray per lit pixel.
     """
 
     def __init__(self, world: World, sun=DEFAULT_SUN, ambient: float = 0.35,
-                 haze_range: float = 6000.0, max_range: float = 8000.0):
+                 haze_range: float = 6000.0, max_range: float = 8000.0, shadows: bool = True):
         hf = world.terrain
         self.world = world
         self.z = np.ascontiguousarray(hf.z, dtype=np.float64)
@@ -504,6 +517,7 @@ class Scene:
         self.ambient = float(ambient)
         self.haze_range = float(haze_range)
         self.max_range = float(max_range)
+        self.shadows = bool(shadows)
 
     def _cull(self, o: np.ndarray, fwd: np.ndarray):
         """Drop obstacles entirely behind the camera (cheap per-frame culling)."""
@@ -549,7 +563,8 @@ class Scene:
         _render_kernel(R, o, camera.fx, camera.fy, camera.cx, camera.cy, w, h, self.z, self.x0, self.y0,
                        self.dx, self.dy, self.lip, self.zmax, xmin, xmax, ymin, ymax,
                        self.tile_lip, self.tile_max, self.tile, boxes, cyls,
-                       self.sun, self.ambient, self.haze_range, self.max_range, shade, img, depth, kind)
+                       self.boxes, self.cyls, self.sun, self.ambient, self.haze_range, self.max_range,
+                       shade, self.shadows, img, depth, kind)
         if not shade:
             return RenderResult(None, None, depth, kind)
         image = None

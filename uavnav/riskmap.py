@@ -199,6 +199,9 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
     """
     h, w = depth.shape
     fx, sk, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    sigma_max2 = sigma_max * sigma_max
+    lpmin = math.log(pmin) - math.log1p(-pmin)
+    lpmax = math.log(pmax) - math.log1p(-pmax)
     ang_trace = ang_cov_cam[0, 0] + ang_cov_cam[1, 1] + ang_cov_cam[2, 2]
     pos_trace = pos_cov_cam[0, 0] + pos_cov_cam[1, 1] + pos_cov_cam[2, 2]
     use_pose = ang_trace > 0.0 or pos_trace > 0.0
@@ -259,7 +262,7 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                 r0 = prior[k, i, j]
                 psum = 0.0
                 wsum = 0.0
-                s_min = math.inf
+                seen = False
                 n_used = 0
                 n_hidden = 0
                 for q in range(n_samples):
@@ -276,22 +279,24 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                     if not (d > 0.0) or not math.isfinite(dv):
                         continue
                     s2 = dv + var_al
-                    sig = math.sqrt(s2)
-                    dfin = d if math.isfinite(d) else max_range
-                    if sig > sigma_max or sig > rel_sigma_max * dfin + cell:
+                    # σ tests on squares: the square roots are only needed inside the band
+                    if s2 > sigma_max2:
+                        continue
+                    lim = rel_sigma_max * (d if math.isfinite(d) else max_range) + cell
+                    if s2 > lim * lim:
                         continue
                     s = zc - d
-                    qq = math.sqrt(s2 + xi2)
-                    if s - 3.0 * qq < s_min:
-                        s_min = s - 3.0 * qq
+                    q2 = s2 + xi2
                     n_used += 1
-                    if s > 6.0 * qq:
+                    if s * s < 9.0 * q2 or s < 0.0:
+                        seen = True
+                    if s > 0.0 and s * s > 36.0 * q2:
                         p = r0  # hidden deep behind the surface
                         n_hidden += 1
-                    elif s < -8.0 * qq:
+                    elif s < 0.0 and s * s > 64.0 * q2:
                         p = 0.0  # far in front of it
                     else:
-                        p = _sensor_model_scalar(s, sig, xi, r0)
+                        p = _sensor_model_scalar(s, math.sqrt(s2), xi, r0)
                     psum += wq * p
                     wsum += wq
                 if wsum < 0.5:
@@ -300,13 +305,15 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                 if n_hidden == n_used:
                     continue  # every sample hidden: no information
                 p = psum / wsum
-                if p < pmin:
-                    p = pmin
-                elif p > pmax:
-                    p = pmax
+                if p <= pmin:
+                    lp = lpmin  # the common case (free space): no logarithm
+                elif p >= pmax:
+                    lp = lpmax
+                else:
+                    lp = math.log(p) - math.log1p(-p)
                 lc0 = l0[k, i, j]
                 lold = logodds[k, i, j]
-                lnew = lold + math.log(p) - math.log1p(-p) - lc0
+                lnew = lold + lp - lc0
                 lo_c = lmin if lmin < lc0 else lc0
                 hi_c = lmax if lmax > lc0 else lc0
                 if lnew < lo_c:
@@ -316,7 +323,7 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                 logodds[k, i, j] = lnew
                 if abs(lnew - lold) > 1e-3:
                     n_changed += 1
-                if s_min < 0.0 and obs[k, i, j] < 65535:
+                if seen and obs[k, i, j] < 65535:
                     obs[k, i, j] += 1
     return n_view, n_meas, n_changed
 
@@ -556,23 +563,30 @@ class RiskMap:
         Skip measurements whose σ of s exceeds this (m).
     rel_sigma_max : float
         ... or whose σ exceeds this fraction of the measured depth (plus one cell).
+    footprint : bool
+        True (default): compare the cell with the depth at 5 points of its image
+        footprint widened by the lateral pose uncertainty (the centre and ±√3·σ_lat
+        along both image axes, weights 1/3 and 1/6: the unscented points of the
+        projection's distribution) and average the 5 sensor-model values, i.e.
+        marginalise (5) over where the cell really projects. False: the paper's
+        centre pixel only, the lateral pose error then counted as depth error.
     engine : {"numba", "numpy"}
-        The compiled per-cell kernel (default, fast) or the vectorised numpy twin
-        (same result to float32 rounding; about 5-10x slower).
+        The compiled per-cell kernel (default) or the vectorised numpy twin of the
+        centre-pixel method (same result to float32 rounding; about 8x slower).
     """
 
     def __init__(self, spec: GridSpec, prior=0.5, *, xi: float = 3.0,
                  p_clamp: tuple[float, float] = (0.02, 0.98),
                  r_clamp: tuple[float, float] = (0.1192, 0.971),
                  max_range: float = 150.0, min_range: float = 0.5,
-                 sigma_max: float = 4.0, rel_sigma_max: float = 0.15, footprint: bool = False,
+                 sigma_max: float = 4.0, rel_sigma_max: float = 0.15, footprint: bool = True,
                  engine: str = "numba"):
         if engine not in ("numba", "numpy"):
             raise ValueError(f"engine must be 'numba' or 'numpy', got {engine!r}")
         self.engine = engine
         self.footprint = bool(footprint)
         if self.footprint and engine != "numba":
-            raise ValueError("the footprint sampling is implemented in the numba engine only")
+            raise ValueError("the numpy engine implements the centre-pixel method only: pass footprint=False")
         self.spec = spec
         prior = np.asarray(prior, dtype=np.float32)
         if prior.ndim == 0:

@@ -387,7 +387,7 @@ def _agl_slice(arr: np.ndarray, spec: GridSpec, ground: np.ndarray, h: float) ->
 
 def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, spec: GridSpec,
                  trajectory: np.ndarray | None = None, observations: np.ndarray | None = None,
-                 heights=(5.0, 15.0, 30.0)) -> None:
+                 heights=(3.0, 10.0, 20.0)) -> None:
     """The ``--png`` figure: horizontal slices and a top-down max-projection, with the track.
 
     Slices follow the terrain (heights above ground) when the ground is known, else
@@ -415,6 +415,8 @@ def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, 
         kf = int(np.clip((np.median(trajectory[:, 2]) - spec.z_bottom) // spec.cell, 0, spec.nz - 1))
         panels.append((f"flight level z = {zc[kf]:.0f} m AMSL", risk[kf].astype(float),
                        None if observations is None else observations[kf].astype(float)))
+    # only cells entirely above the terrain (a cell cut by the surface carries the terrain prior)
+    above = zc[:, None, None] - 0.5 * spec.cell >= (ground[None] if has_ground else -np.inf)
     mx = np.where(above, risk, np.nan)
     with np.errstate(all="ignore"):
         proj = np.nanmax(np.where(np.isnan(mx), -1, mx), axis=0).astype(float)
@@ -423,10 +425,27 @@ def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, 
     panels.append(("max over the column above ground", proj, seen_any))
 
     n = len(panels)
-    fig, axes = plt.subplots(1, n, figsize=(4.2 * n + 1.0, 4.6), squeeze=False)
+    ncol = 3
+    nrow = -(-n // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.3 * ncol + 1.2, 4.2 * nrow + 0.6), squeeze=False)
     ext = (spec.west, spec.east, spec.south, spec.north)
+    # zoom on what was observed (and the track), with a margin
+    view = None
+    if observations is not None and observations.any():
+        cols = observations.any(axis=0)
+        ii, jj = np.nonzero(cols)
+        xs = spec.west + (np.array([jj.min(), jj.max() + 1])) * spec.cell
+        ys = spec.north - (np.array([ii.max() + 1, ii.min()])) * spec.cell
+        if trajectory is not None and len(trajectory):
+            xs = np.r_[xs, trajectory[:, 0]]
+            ys = np.r_[ys, trajectory[:, 1]]
+        m = 20.0
+        view = (max(xs.min() - m, spec.west), min(xs.max() + m, spec.east),
+                max(ys.min() - m, spec.south), min(ys.max() + m, spec.north))
     im = None
-    for ax, (title, img, obs) in zip(axes[0], panels, strict=True):
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    for ax, (title, img, obs) in zip(axes.ravel(), panels, strict=False):
         im = ax.imshow(img, extent=ext, origin="upper", cmap="RdYlGn_r", vmin=0, vmax=1,
                        interpolation="nearest")
         if obs is not None:
@@ -436,12 +455,16 @@ def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, 
         if trajectory is not None and len(trajectory):
             ax.plot(trajectory[:, 0], trajectory[:, 1], "-", color="#2040ff", lw=1.2, label="flown")
             ax.plot(trajectory[0, 0], trajectory[0, 1], "o", color="#2040ff", ms=4)
+        if view is not None:
+            ax.set_xlim(view[0], view[1])
+            ax.set_ylim(view[2], view[3])
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("easting (m)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.ticklabel_format(useOffset=False, style="plain")
-    axes[0][0].set_ylabel(f"northing (m), {spec.crs}", fontsize=8)
-    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.8, label="risk R (occupancy probability); grey = unseen")
+    for row in axes:
+        row[0].set_ylabel(f"northing (m), {spec.crs}", fontsize=8)
+    fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label="risk R (occupancy probability); grey = unseen")
     fig.suptitle(f"risk map, {spec.cell:g} m cells, {spec.nx}x{spec.ny}x{spec.nz}", fontsize=10)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

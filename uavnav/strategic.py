@@ -268,7 +268,8 @@ def refine(model: TerrainModel, objective: WeightedSum, coarse: LevelResult, sta
     ``start_rc0``/``goal_rc0`` are the DEM (level-0) cells of the endpoints. Each level's
     result also carries the cost, at that level, of the lifted coarser path
     (``lifted_cost``): the refined cost is never larger, as the lifted path lies inside
-    the corridor and the search is exact.
+    the corridor and the search is exact. Refinement stops early (at the finest level that
+    fits) when a corridor would exceed ``max_cells`` cells (memory bound, ~60 bytes/cell).
     """
     out = [coarse]
     cur = coarse
@@ -523,6 +524,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
         "waypoints": len(wxy), "time_s": time.perf_counter() - t0,
         "time_coarse_model_s": t_coarse - t0, "time_coarse_search_s": t_search - t_coarse,
         "time_refine_s": t_refine - t_search,
+        "refine_stopped_early": fin.level > refine_to,
     }
     props = {
         "agl_m": agl, "weights": list(map(float, weights)), "algorithm": algorithm, "level": L,

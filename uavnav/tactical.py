@@ -694,17 +694,21 @@ def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, 
     for k in range(box[0], box[1]):
         for i in range(box[2], box[3]):
             base = ((k + 1) * nyp + i + 1) * nxp + 1
+            nrow = node[k, i]
+            rrow = rate[k, i]
             for j in range(box[4], box[5]):
-                a = node[k, i, j]
-                ra = rate[k, i, j]
+                s = base + j
+                a = nrow[j]
+                b = node_p[s]
+                ra = rrow[j]
+                rb = rate_p[s]
+                if a == b and ra == rb:
+                    continue  # unchanged (and validated when it was first solved)
                 if np.isnan(a) or a == -np.inf or np.isnan(ra):
                     bad = True
                 elif a != np.inf:
                     mn = min(mn, a)
                     mr = min(mr, ra)
-                s = base + j
-                b = node_p[s]
-                rb = rate_p[s]
                 inc = a > b or ra > rb
                 if not (inc or a < b or ra < rb):
                     continue
@@ -866,8 +870,9 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         Probability 0 <= p < 1 that a move lands in a neighbour of its target.
     crash_cost : float, optional
         Terminal cost of slipping into a forbidden cell or off the grid (only with slip). Default:
-        10 x the largest finite deterministic cost-to-go plus 100 x the grid diagonal in metres,
-        larger than any path, so the policy keeps a margin wherever one exists.
+        the larger of 2 x the largest finite deterministic cost-to-go and 10 x the cost of flying
+        the grid's diagonal at the cheapest rate: more than any path, so the policy keeps a
+        margin wherever one exists.
     tol : float, optional
         Residual tolerance in cost units (see module docstring). Default 0 (exact) without
         slip; with slip ``1e-4`` of the cheapest face move (``1e-4 * cell * min rate``).
@@ -920,9 +925,9 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
                                                      stochastic, float(crash), box)
         # padded, inclusive, one cell of margin: where the diff may have activated cells
         scan = np.array([box[0], box[1] + 1, box[2], box[3] + 1, box[4], box[5] + 1], np.int64)
-        if changed_box is not None:
-            mn = min(mn, warm.stats.get("min_node", mn))
-            mr = min(mr, warm.stats.get("min_rate", mr))
+        # unchanged cells were checked by the previous solve: combine with its minima
+        mn = min(mn, warm.stats.get("min_node", mn))
+        mr = min(mr, warm.stats.get("min_rate", mr))
     else:
         node_p, rate_p, mn, mr, bad = _pad_fields(node, rate)
     if bad:
@@ -964,9 +969,11 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
             det = solve(fields, cell, goal, alpha=alpha, slip=0.0, max_sweeps=max_sweeps)
             finite = np.isfinite(det.J)
             jmax = float(det.J[finite].max()) if finite.any() else 0.0
-            diag = cell * float(np.linalg.norm(shape))
-            crash = float(crash_cost) if crash_cost is not None else 10.0 * jmax + 100.0 * diag
-            J = np.where(finite, det.J, crash)
+            diag = cell * float(np.linalg.norm(shape)) * max(float(mr), 1e-9)
+            crash = float(crash_cost) if crash_cost is not None else max(2.0 * jmax, 10.0 * diag)
+            # start from above: value iteration then mostly lowers values, which the sweeps
+            # propagate far faster than the slow climb up from the deterministic field
+            J = np.full(node_p.size, crash)
             J[blocked] = -INF
             pol = det.policy.copy()
             active = (~blocked).astype(np.uint8)

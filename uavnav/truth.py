@@ -19,7 +19,7 @@ terrain_z           (ny, nx) f4            terrain heights m AMSL (the DEM, noda
 terrain_geo         (4,) f8                west, north, dx, dy of the terrain grid
 terrain_valid       (ny, nx) bool          False where the DEM had nodata
 obstacles           structured              type, kind, cx, cy, hx, hy, yaw, r, z_base, z_top
-scene               (4,) f8 + sun (3,)      ambient, haze_range, max_range, (unused); sun direction
+scene               (4,) f8 + sun (3,)      ambient, haze_range, max_range, shadows (0/1); sun direction
 noise               str (JSON)              every sensor noise figure used
 odom_t, odom_true   (k,), (k, 3)            odometry stamps and the true base position in ENU
 gps_t, gps_true     (n,), (n, 3)            GPS stamps and true base position in ENU
@@ -130,7 +130,7 @@ class Truth:
             "terrain_valid": (np.ones(hf.z.shape, bool) if hf.valid is None else hf.valid),
             "obstacles": self.world.obstacle_records(),
             "scene": np.array([sp.get("ambient", 0.35), sp.get("haze_range", 6000.0),
-                               sp.get("max_range", 8000.0), 0.0]),
+                               sp.get("max_range", 8000.0), float(sp.get("shadows", False))]),
             "sun": np.asarray(sp.get("sun", (-0.45, -0.35, 0.82)), float),
             "noise": np.str_(json.dumps(self.noise, sort_keys=True)),
         }
@@ -162,7 +162,8 @@ class Truth:
                                     float(d["geoid_offset"]))
                 sc = d["scene"]
                 scene_params = {"ambient": float(sc[0]), "haze_range": float(sc[1]),
-                                "max_range": float(sc[2]), "sun": tuple(float(v) for v in d["sun"])}
+                                "max_range": float(sc[2]), "shadows": bool(sc[3]),
+                                "sun": tuple(float(v) for v in d["sun"])}
                 known = {"stamps", "K", "width", "height", "T_map_cam", "T_map_base", "T_base_cam",
                          "crs", "origin", "geoid_offset", "terrain_z", "terrain_geo", "terrain_valid",
                          "obstacles", "scene", "sun", "noise", "T_enu_cam"}
