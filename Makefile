@@ -67,7 +67,7 @@ bench:
 
 # Regenerate the shipped samples deterministically (same seed -> same bytes).
 samples: $(STAMP)
-	$(UAVNAV) simulate --seed 7 --outdir samples
+	$(UAVNAV) simulate --seed 7 -o samples --png samples/overview.png
 
 clean:
 	rm -rf $(OUT)

@@ -58,7 +58,8 @@ def main() -> None:
             scene.depth(cam, T)
         t_depth = time.process_time() - t0
         n = len(truth)
-        print(f"renderer alone (CPU time): image + depth {n / t_shade:.1f} frames/s ({1e3 * t_shade / n:.1f} ms/frame); "
+        print(f"renderer alone (CPU time): image + depth {n / t_shade:.1f} frames/s "
+              f"({1e3 * t_shade / n:.1f} ms/frame); "
               f"depth only {n / t_depth:.1f} frames/s ({1e3 * t_depth / n:.1f} ms/frame); "
               f"{len(truth.obstacles)} obstacles, terrain {truth.world.terrain.nx}x{truth.world.terrain.ny}")
 

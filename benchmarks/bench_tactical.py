@@ -1,7 +1,9 @@
 """Tactical planner benchmark: value iteration vs scikit-image ``MCP_Geometric`` (issue 6).
 
 Problem (identical for both solvers): a 3D grid (nz, ny, nx) of unit cells, ~20% of them
-impassable (chosen at random), the others with a per-metre cost ``c`` uniform in [1, 2).
+impassable (chosen at random), the others with a per-metre cost ``c = 1`` (or, with
+``--random-costs``, uniform in [1, 2): optimal paths then bend everywhere, the hard case for
+sweeping).
 The cost of a move between 26-neighbours a -> b is ``|b - a| * (c[a] + c[b]) / 2``, which is
 ``MCP_Geometric``'s documented convention; ours gets the same problem from
 ``CellRateObjective(costs)`` (rate = c, node = 0, +inf where impassable) with alpha = 1, no slip,
@@ -62,9 +64,9 @@ def mcp(costs):
     return cum, time.perf_counter() - t0
 
 
-def bench(shape, seed, repeat):
+def bench(shape, seed, repeat, uniform=True):
     rng = np.random.default_rng(seed)
-    costs = make_grid(shape, rng)
+    costs = make_grid(shape, rng, uniform=uniform)
     ncell = int(np.prod(shape))
     t_ours, t_mcp = [], []
     for _ in range(repeat):
@@ -194,6 +196,9 @@ def main():
                     help="comma list of NXxNYxNZ")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--random-costs", action="store_true",
+                    help="free cells cost uniform in [1, 2) per metre instead of 1 (a harder problem "
+                         "for sweeping: optimal paths bend everywhere)")
     ap.add_argument("--samples-out", default="out",
                     help="directory of `make pipeline` outputs (riskmap.tif, local.geojson) to check "
                          "against the simulator truth; skipped when absent")
@@ -208,7 +213,7 @@ def main():
     tactical.solve(s0[1], 1.0, (0, 0, 0), warm=s0[0], inplace=True, changed_box=np.s_[2:3, 2:3, 2:3])
     for size in args.sizes.split(","):
         nx, ny, nz = (int(v) for v in size.lower().split("x"))
-        bench((nz, ny, nx), args.seed, args.repeat)
+        bench((nz, ny, nx), args.seed, args.repeat, uniform=not args.random_costs)
     bench_slip((16, 64, 64), args.seed)
     from pathlib import Path
 

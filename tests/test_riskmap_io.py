@@ -182,7 +182,9 @@ def test_end_to_end_on_the_samples_against_simulator_truth(samples, tmp_path):
     false_alarm = np.mean(data.risk[seen_free] > 0.8)
     assert detection > 0.8, detection
     assert false_alarm < 0.01, false_alarm
-    # under the terrain, unseen: the DEM prior
-    assert np.all(data.risk[(terr == 1) & (sink.map.observations == 0)] > 0.95)
+    # cells never observed keep their prior; under the DEM surface that is "occupied"
+    unseen = sink.map.observations == 0
+    assert np.max(np.abs(data.risk[unseen] - data.prior[unseen])) < 0.02
+    assert np.all(data.risk[unseen & (data.prior > 0.97)] > 0.97)
     snaps = list(iter_snapshots(tmp_path / "riskmap.mcap"))
     np.testing.assert_array_equal(snaps[-1].risk, data.risk)

@@ -321,9 +321,10 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                 elif lnew > hi_c:
                     lnew = hi_c
                 logodds[k, i, j] = lnew
-                if abs(lnew - lold) > 1e-3:
+                changed = abs(lnew - lold) > 1e-3
+                if changed:
                     n_changed += 1
-                if seen and obs[k, i, j] < 65535:
+                if (seen or changed) and obs[k, i, j] < 65535:
                     obs[k, i, j] += 1
     return n_view, n_meas, n_changed
 
@@ -615,7 +616,8 @@ class RiskMap:
         self.rel_sigma_max = float(rel_sigma_max)
         self._l0 = logit(prior.astype(np.float64)).astype(np.float32)
         self.logodds = self._l0.copy()
-        #: number of frames in which each cell got a usable measurement (saturates at 65535)
+        #: frames in which each cell was observed: changed, or measured and not hidden far behind
+        #: the surface (saturates at 65535)
         self.observations = np.zeros(spec.shape, np.uint16)
         self.frames = 0
         self.cell_updates = 0
@@ -814,12 +816,13 @@ class RiskMap:
         lmin, lmax = (np.float32(x) for x in logit(np.array(self.r_clamp)))
         l_new = np.clip(l_new, np.minimum(lmin, l0), np.maximum(lmax, l0))
         l_flat[gidx] = l_new
-        # a cell counts as observed unless it is hidden far behind the surface
-        seen = s < 3.0 * np.sqrt(sig * sig + self.xi ** 2)
+        # a cell counts as observed if it changed or was not hidden far behind the surface
+        ch = np.abs(l_new - l_old) > 1e-3
+        seen = (s < 3.0 * np.sqrt(sig * sig + self.xi ** 2)) | ch
         o_flat = self.observations.reshape(-1)
         og = gidx[seen]
         o_flat[og] = np.minimum(o_flat[og], 65534) + 1
-        changed = int(np.count_nonzero(np.abs(l_new - l_old) > 1e-3))
+        changed = int(np.count_nonzero(ch))
         self.cell_updates += changed
         return UpdateStats(block, n_view, n_meas, changed)
 

@@ -38,19 +38,29 @@ Problem (a Markov decision problem on the voxel grid of :mod:`uavnav.grid`):
 
 Bellman's equation ``J(s) = min_u sum_s' P(s'|s,u) [c(s,s';u) + alpha J(s')]`` is solved by value
 iteration with Gauss-Seidel sweeps in the 8 alternating orders of (k, i, j) (the fast-sweeping
-scheme), compiled with numba. Only *dirty* cells are evaluated: a cell becomes dirty when one
-of its 26 neighbours changed. Stopping rule (documented residual): every change of a cell's
-value is accumulated until it exceeds ``tol`` and only then propagated to the neighbours; the
-solver stops when no cell is dirty. At that point every cell's Bellman residual
-``|J(s) - (T J)(s)|`` is at most ``alpha * tol`` (the operator T is a max-norm non-expansion and
-each neighbour's unpropagated change is <= tol); :func:`bellman_residual` checks it.
-With no slip (deterministic moves) the default ``tol = 0`` makes the solver an exact
-label-correcting shortest-path algorithm: the returned field is the exact fixed point.
+scheme), compiled with numba, visiting only cells whose neighbourhood changed:
 
-Warm start (:func:`solve` with ``warm=``): cells whose previous greedy path crosses a cell whose
-cost went up are reset (their old value is no longer achievable), cells next to any change are
-marked dirty, and the sweeps repair only what changed — for a local change this costs a small
-fraction of a cold solve (see ``benchmarks/bench_tactical.py``).
+* deterministic moves (no slip): sweeps in *push* form — a cell whose value dropped relaxes its
+  26 predecessors — over the bounding box of the active cells, grown in the sweep direction so a
+  front crosses the grid in one sweep. This is an exact label-correcting shortest-path method:
+  it stops when nothing changes, at the exact fixed point (Bellman residual 0; ``tol = 0``).
+  Started from J = +inf except the goal.
+* slip: sweeps in *pull* form (each dirty cell evaluates its 26 expected move costs; slip sums
+  are separable 3x3x3 box sums), started from above (J = crash cost), which converges much
+  faster than climbing up from the deterministic field. Stopping rule (documented residual):
+  every change of a cell's value is accumulated until it exceeds ``tol`` and only then
+  propagated to the neighbours; the solver stops when no cell is dirty. At that point every
+  cell's Bellman residual ``|J(s) - (T J)(s)|`` is at most ``alpha * tol`` (T is a max-norm
+  non-expansion and each neighbour's unpropagated change is <= tol); :func:`bellman_residual`
+  checks it.
+
+The greedy policy (index into :func:`moves`) is stored with the field; the path is read off it.
+
+Warm start (:func:`solve` with ``warm=``, optionally ``inplace=True`` and ``changed_box=``):
+cells whose stored greedy chain crosses a cell whose cost went up are reset (their old value is
+no longer achievable; found by a breadth-first walk of the reversed policy tree), cells next to
+any change are activated, and the sweeps repair only what changed — for a local change a small
+fraction of a cold solve, with exactly the cold solve's field (see ``benchmarks/bench_tactical.py``).
 """
 
 from __future__ import annotations
