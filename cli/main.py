@@ -2,17 +2,37 @@
 
 from __future__ import annotations
 
+import importlib
+
 import click
 
 from uavnav import __version__
 
-from .build_riskmap import build_riskmap
-from .plan_global import plan_global
-from .plan_local import plan_local
-from .simulate import simulate
+# name -> (module, function); imported only when the subcommand runs, so that one
+# stage does not pay for the imports (numba, scipy, OpenCV) of the others.
+_COMMANDS = {
+    "plan-global": ("plan_global", "plan_global"),
+    "build-riskmap": ("build_riskmap", "build_riskmap"),
+    "plan-local": ("plan_local", "plan_local"),
+    "simulate": ("simulate", "simulate"),
+}
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+class LazyGroup(click.Group):
+    """A click group whose subcommands are imported on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(_COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in _COMMANDS:
+            return None
+        module, attr = _COMMANDS[cmd_name]
+        return getattr(importlib.import_module(f"{__package__}.{module}"), attr)
+
+
+@click.group(cls=LazyGroup,
+             context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="uavnav")
 def cli() -> None:
     """Vision-based navigation for a UAV, as a batch tool over logged data.
@@ -28,8 +48,3 @@ def cli() -> None:
     CRS (x east, y north, z metres AMSL); lon/lat are WGS 84 degrees.
     """
 
-
-cli.add_command(plan_global)
-cli.add_command(build_riskmap)
-cli.add_command(plan_local)
-cli.add_command(simulate)
