@@ -24,7 +24,7 @@ GEOID ?= -32.0
 # Extra options per stage (the sample flight flew 25-28 m above ground).
 PLAN_GLOBAL_OPTS ?= --agl 25
 RISKMAP_OPTS     ?=
-PLAN_LOCAL_OPTS  ?=
+PLAN_LOCAL_OPTS  ?= --agl 25
 
 .PHONY: pipeline test lint bench samples clean venv
 .DELETE_ON_ERROR:
@@ -53,7 +53,8 @@ $(OUT)/riskmap.tif: $(LOG) $(OUT)/route.geojson $(DEM) | $(STAMP)
 # 3. tactical planner: risk map + route -> local path and trajectory
 $(OUT)/local.geojson: $(OUT)/riskmap.tif $(OUT)/route.geojson | $(STAMP)
 	$(UAVNAV) plan-local $(OUT)/riskmap.tif --route $(OUT)/route.geojson -o $@ \
-	    --csv $(OUT)/local.csv --qgc-plan $(OUT)/local.plan --png $(OUT)/local.png $(PLAN_LOCAL_OPTS)
+	    --csv $(OUT)/local.csv --qgc-plan $(OUT)/local.plan --png $(OUT)/local.png \
+	    --geoid-offset=$(GEOID) --replay $(OUT)/riskmap.mcap $(PLAN_LOCAL_OPTS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -66,8 +66,13 @@ THRESH = 0.8
 # ---------------------------------------------------------------------------------------
 
 
-def noisy_depth(d_true: np.ndarray, rng: np.random.Generator, sigma_rho: float = 4e-4,
-                outliers: float = 0.02, holes: float = 0.10) -> tuple[np.ndarray, np.ndarray]:
+def noisy_depth(
+    d_true: np.ndarray,
+    rng: np.random.Generator,
+    sigma_rho: float = 4e-4,
+    outliers: float = 0.02,
+    holes: float = 0.10,
+) -> tuple[np.ndarray, np.ndarray]:
     """Depth-from-motion-like errors on a true depth map; returns (depth, var) in m, m²."""
     h, w = d_true.shape
     rho = np.where(np.isfinite(d_true), 1.0 / np.maximum(d_true, 1e-3), np.nan)
@@ -118,8 +123,10 @@ def project_block(rm: RiskMap, K, w, h, T, far):
     dx = sp.x_centers()[js] - t[0]
     dy = sp.y_centers()[is_] - t[1]
     dz = sp.z_centers()[ks] - t[2]
-    cam = [R[0, a] * dx[None, None, :] + R[1, a] * dy[None, :, None] + R[2, a] * dz[:, None, None]
-           for a in range(3)]
+    cam = [
+        R[0, a] * dx[None, None, :] + R[1, a] * dy[None, :, None] + R[2, a] * dz[:, None, None]
+        for a in range(3)
+    ]
     zc = cam[2]
     sel = np.flatnonzero((zc > rm.min_range) & (zc < far))
     x, y, z = cam[0].ravel()[sel], cam[1].ravel()[sel], zc.ravel()[sel]
@@ -186,7 +193,7 @@ class OctoMapBaseline:
             n = max(1, int(round(2 * half / sp.cell)))
             if j0 >= sp.nx or i0 >= sp.ny or k0 >= sp.nz or j0 + n <= 0 or i0 + n <= 0 or k0 + n <= 0:
                 continue
-            out[max(k0, 0):k0 + n, max(i0, 0):i0 + n, max(j0, 0):j0 + n] = leaf.getOccupancy()
+            out[max(k0, 0) : k0 + n, max(i0, 0) : i0 + n, max(j0, 0) : j0 + n] = leaf.getOccupancy()
         return out
 
 
@@ -241,13 +248,23 @@ def run_flight(log_path: Path, args) -> dict:
     zspan = altitude_span(ground, T_true[:, 2, 3], margin=20.0, reach=args.max_range)
     spec = make_grid(truth.crs, bounds, zspan, args.cell)
     prior = prior_from_dem(spec, ground)
-    rm = RiskMap(spec, prior, xi=args.xi, max_range=args.max_range, sigma_max=args.sigma_max,
-                 footprint=bool(args.footprint), p_clamp=(args.p_min, 0.98))
+    rm = RiskMap(
+        spec,
+        prior,
+        xi=args.xi,
+        max_range=args.max_range,
+        sigma_max=args.sigma_max,
+        footprint=bool(args.footprint),
+        p_clamp=(args.p_min, 0.98),
+    )
     t0 = time.perf_counter()
     terr, obst = truth.occupancy(spec)
     t_occ = time.perf_counter() - t0
-    print(f"  grid {spec.nx}x{spec.ny}x{spec.nz} = {np.prod(spec.shape) / 1e6:.1f} M cells of {spec.cell:g} m; "
-          f"{n} frames; truth occupancy in {t_occ:.1f} s", file=sys.stderr)
+    print(
+        f"  grid {spec.nx}x{spec.ny}x{spec.nz} = {np.prod(spec.shape) / 1e6:.1f} M cells of {spec.cell:g} m; "
+        f"{n} frames; truth occupancy in {t_occ:.1f} s",
+        file=sys.stderr,
+    )
 
     octo = OctoMapBaseline(spec, args.max_range) if args.octomap else None
     vis = np.zeros(np.prod(spec.shape), np.uint16)  # unoccluded views within --max-range
@@ -295,13 +312,15 @@ def run_flight(log_path: Path, args) -> dict:
         if pr_used is not None:
             in_frustum[pr_used[0]] = True
         ps = 0.0 if cov is None else cov[i]
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), time.thread_time()  # the kernel runs in this thread only
         rm.update(depth, var, K, T_use[i], ps)
         t_update.append(time.perf_counter() - t0)
-        c_update.append(time.process_time() - c0)
+        c_update.append(time.thread_time() - c0)
         if octo is not None:
             sig = np.sqrt(var)
-            usable = (depth > 0) & np.isfinite(depth) & (sig <= args.sigma_max) & (sig <= 0.15 * depth + spec.cell)
+            usable = (
+                (depth > 0) & np.isfinite(depth) & (sig <= args.sigma_max) & (sig <= 0.15 * depth + spec.cell)
+            )
             octo.insert(depth, usable, K, T_use[i])
         if (i + 1) % 50 == 0:
             print(f"  frame {i + 1}/{n}", file=sys.stderr)
@@ -309,13 +328,20 @@ def run_flight(log_path: Path, args) -> dict:
     R = rm.probability().ravel()
     obstacle = obst.ravel() >= 0.5
     free = (terr.ravel() == 0) & (obst.ravel() == 0)
-    res = {"flight": log_path.name, "frames": n, "grid": spec.shape, "cells": int(R.size),
-           "depth": args.depth, "pose": args.pose}
+    res = {
+        "flight": log_path.name,
+        "frames": n,
+        "grid": spec.shape,
+        "cells": int(R.size),
+        "depth": args.depth,
+        "pose": args.pose,
+    }
     maps = {"uavnav": R}
     if octo is not None:
         t0 = time.perf_counter()
         maps["octomap"] = octo.probability().ravel()
         res["octomap_readback_s"] = time.perf_counter() - t0
+
     def frac(m, sel):
         return float(np.mean(m[sel] > THRESH)) if sel.any() else float("nan")
 
@@ -331,20 +357,42 @@ def run_flight(log_path: Path, args) -> dict:
             res[f"{name}_false_alarm3{tag}"] = frac(m, fa3)
             res[f"{name}_false_alarm1{tag}"] = frac(m, fa1)
         if "octomap" in maps and fa3.any() and det_set.any():
-            # OctoMap's detection when its threshold is raised until its false alarms match uavnav's
+            # OctoMap with its threshold raised until its false alarms are no more than uavnav's
+            # (its values are discrete, piled at the clamps: sweep its distinct levels, R >= level)
             fa_u = res[f"uavnav_false_alarm3{tag}"]
-            t = float(np.quantile(maps["octomap"][fa3], 1.0 - fa_u))
-            res[f"octomap_matched_threshold{tag}"] = t
-            res[f"octomap_detection_at_matched_fa{tag}"] = float(np.mean(maps["octomap"][det_set] > t))
-            res[f"octomap_fa_at_matched{tag}"] = float(np.mean(maps["octomap"][fa3] > t))
+            om = maps["octomap"]
+            best = None
+            for lev in np.unique(om[fa3 | det_set]):
+                fa_o = float(np.mean(om[fa3] >= lev))
+                if fa_o <= fa_u:
+                    best = (float(lev), fa_o, float(np.mean(om[det_set] >= lev)))
+                    break
+            if best is None:
+                lev = float(om[fa3 | det_set].max())
+                best = (lev, float(np.mean(om[fa3] >= lev)), float(np.mean(om[det_set] >= lev)))
+            res[f"octomap_matched_threshold{tag}"] = best[0]
+            res[f"octomap_fa_at_matched{tag}"] = best[1]
+            res[f"octomap_detection_at_matched_fa{tag}"] = best[2]
+
     p0 = rm.prior.ravel()
     never = ~in_frustum
     hidden = in_frustum & (min_s > 4 * args.xi + 2 * spec.cell)  # always deep behind a surface
-    res["unseen_never_in_frustum_max_dev"] = float(np.max(np.abs(R[never] - p0[never]))) if never.any() else 0.0
-    res["unseen_hidden_frac_within_0.01"] = (float(np.mean(np.abs(R[hidden] - p0[hidden]) < 0.01))
-                                             if hidden.any() else 1.0)
-    res["_arrays"] = {"R": R, "prior": p0, "obstacle_frac": obst.ravel(), "terrain_frac": terr.ravel(),
-                      "vis": vis, "vis_near": vis_near, "spec": spec, **({"octomap": maps["octomap"]} if "octomap" in maps else {})}
+    res["unseen_never_in_frustum_max_dev"] = (
+        float(np.max(np.abs(R[never] - p0[never]))) if never.any() else 0.0
+    )
+    res["unseen_hidden_frac_within_0.01"] = (
+        float(np.mean(np.abs(R[hidden] - p0[hidden]) < 0.01)) if hidden.any() else 1.0
+    )
+    res["_arrays"] = {
+        "R": R,
+        "prior": p0,
+        "obstacle_frac": obst.ravel(),
+        "terrain_frac": terr.ravel(),
+        "vis": vis,
+        "vis_near": vis_near,
+        "spec": spec,
+        **({"octomap": maps["octomap"]} if "octomap" in maps else {}),
+    }
     tu = np.array(t_update)
     res["uavnav_update_ms_mean"] = 1e3 * tu.mean()
     res["uavnav_update_ms_median"] = 1e3 * np.median(tu)
@@ -368,14 +416,22 @@ def main(argv=None) -> int:
     ap.add_argument("--xi", type=float, default=3.0)
     ap.add_argument("--max-range", type=float, default=150.0)
     ap.add_argument("--sigma-max", type=float, default=4.0)
-    ap.add_argument("--score-range", type=float, default=80.0,
-                    help="score cells seen unoccluded within this distance (m along the optical axis)")
+    ap.add_argument(
+        "--score-range",
+        type=float,
+        default=80.0,
+        help="score cells seen unoccluded within this distance (m along the optical axis)",
+    )
     ap.add_argument("--sigma-rho", type=float, default=4e-4)
     ap.add_argument("--p-min", type=float, default=0.02, help="lower clamp of the sensor model p")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-octomap", dest="octomap", action="store_false")
-    ap.add_argument("--centre-only", dest="footprint", action="store_false",
-                    help="the paper's centre-pixel comparison only (no footprint / pose sampling; faster)")
+    ap.add_argument(
+        "--centre-only",
+        dest="footprint",
+        action="store_false",
+        help="the paper's centre-pixel comparison only (no footprint / pose sampling; faster)",
+    )
     ap.add_argument("--cache", default=None, help="directory to cache the rendered true depth maps in")
     args = ap.parse_args(argv)
     for log in args.logs:
@@ -384,31 +440,48 @@ def main(argv=None) -> int:
             continue
         print(f"== {log} (depth: {args.depth}, pose: {args.pose})", file=sys.stderr)
         r = run_flight(log, args)
-        print(f"flight {r['flight']}: {r['frames']} frames, grid {r['grid']} ({r['cells'] / 1e6:.1f} M cells of "
-              f"{args.cell:g} m), depth={r['depth']}, pose={r['pose']}")
+        print(
+            f"flight {r['flight']}: {r['frames']} frames, grid {r['grid']} ({r['cells'] / 1e6:.1f} M "
+            f"cells of {args.cell:g} m), depth={r['depth']}, pose={r['pose']}"
+        )
         for tag, rng_ in (("", args.score_range), ("_all", args.max_range)):
-            print(f"  cells seen within {rng_:g} m: {r['n_obstacle_cells_seen3' + tag]} obstacle (>= 3 frames), "
-                  f"{r['n_free_cells_seen3' + tag]} free (>= 3), {r['n_free_cells_seen1' + tag]} free (>= 1)")
+            print(
+                f"  cells seen within {rng_:g} m: {r['n_obstacle_cells_seen3' + tag]} obstacle "
+                f"(>= 3 frames), {r['n_free_cells_seen3' + tag]} free (>= 3), "
+                f"{r['n_free_cells_seen1' + tag]} free (>= 1)"
+            )
             for name in ("uavnav", "octomap"):
                 if f"{name}_detection{tag}" in r:
-                    print(f"    {name:8s} detection {100 * r[f'{name}_detection{tag}']:6.2f} %   false alarms "
-                          f"{100 * r[f'{name}_false_alarm3{tag}']:5.2f} % (>=3 views), "
-                          f"{100 * r[f'{name}_false_alarm1{tag}']:5.2f} % (>=1 view)")
+                    print(
+                        f"    {name:8s} detection {100 * r[f'{name}_detection{tag}']:6.2f} %   false alarms "
+                        f"{100 * r[f'{name}_false_alarm3{tag}']:5.2f} % (>=3 views), "
+                        f"{100 * r[f'{name}_false_alarm1{tag}']:5.2f} % (>=1 view)"
+                    )
             if f"octomap_matched_threshold{tag}" in r:
-                print(f"    octomap with its threshold raised to R > {r['octomap_matched_threshold' + tag]:.3f} "
-                      f"(false alarms {100 * r['octomap_fa_at_matched' + tag]:.2f} %): detection "
-                      f"{100 * r['octomap_detection_at_matched_fa' + tag]:.2f} %")
-        print(f"  unseen: never-in-frustum cells max |R-R0| = {r['unseen_never_in_frustum_max_dev']:.2g}; "
-              f"always hidden deeper than 4 xi + 2 cells behind the true surface: "
-              f"{100 * r['unseen_hidden_frac_within_0.01']:.2f} % within 0.01 of the prior")
-        line = (f"  speed: uavnav update {r['uavnav_update_ms_mean']:.2f} ms/frame wall mean "
-                f"({r['uavnav_update_ms_median']:.2f} median) = {r['uavnav_frames_per_s']:.0f} frames/s; "
-                f"CPU {r['uavnav_update_cpu_ms_mean']:.2f} ms/frame = {r['uavnav_cpu_frames_per_s']:.0f} frames/s "
-                f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+                print(
+                    f"    octomap with its threshold raised to R >= "
+                    f"{r['octomap_matched_threshold' + tag]:.3f} "
+                    f"(false alarms {100 * r['octomap_fa_at_matched' + tag]:.2f} %): detection "
+                    f"{100 * r['octomap_detection_at_matched_fa' + tag]:.2f} %"
+                )
+        print(
+            f"  unseen: never-in-frustum cells max |R-R0| = {r['unseen_never_in_frustum_max_dev']:.2g}; "
+            f"always hidden deeper than 4 xi + 2 cells behind the true surface: "
+            f"{100 * r['unseen_hidden_frac_within_0.01']:.2f} % within 0.01 of the prior"
+        )
+        line = (
+            f"  speed: uavnav update {r['uavnav_update_ms_mean']:.2f} ms/frame wall mean "
+            f"({r['uavnav_update_ms_median']:.2f} median) = {r['uavnav_frames_per_s']:.0f} frames/s; "
+            f"CPU {r['uavnav_update_cpu_ms_mean']:.2f} ms/frame = "
+            f"{r['uavnav_cpu_frames_per_s']:.0f} frames/s "
+            f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
+        )
         if "octomap_insert_ms_mean" in r:
-            line += (f"\n  octomap insertPointCloud {r['octomap_insert_ms_mean']:.1f} ms/frame wall, "
-                     f"{r['octomap_insert_cpu_ms_mean']:.1f} ms CPU (all its OpenMP threads); wall ratio "
-                     f"octomap/uavnav {r['octomap_insert_ms_mean'] / r['uavnav_update_ms_mean']:.1f}x")
+            line += (
+                f"\n  octomap insertPointCloud {r['octomap_insert_ms_mean']:.1f} ms/frame wall, "
+                f"{r['octomap_insert_cpu_ms_mean']:.1f} ms CPU (all its OpenMP threads); wall ratio "
+                f"octomap/uavnav {r['octomap_insert_ms_mean'] / r['uavnav_update_ms_mean']:.1f}x"
+            )
         print(line)
     return 0
 

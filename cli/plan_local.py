@@ -187,10 +187,10 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
                                     k_e=k_e, k_t=k_t, leg=(leg.start_xyz, leg.goal_xyz), per=cost_form)
 
     t0 = time.perf_counter()
-    plans = T.plan_legs(ctx, legs, objective_for_leg, alpha=discount, slip=slip)
-    solve_time = sum(p.solution.solve_time for p in plans)
+    plans = T.plan_legs(ctx, legs, objective_for_leg, alpha=discount, slip=slip, keep_fields=bool(k_t))
+    solve_time = sum(p.solve_time for p in plans)
     for p in plans:
-        if not p.solution.converged:
+        if not p.converged:
             raise InputError(f"leg {p.leg.index}: value iteration did not converge")
     cells = [plans[0].cells]
     keep = []
@@ -209,7 +209,8 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     else:
         # identical costs on every leg: the shortcut may smooth across the waypoints
         ranges, keep = None, []
-        sm = sm.with_costs(plans[0].fields.node, plans[0].fields.rate)
+        f0 = objective_for_leg(plans[0].leg).fields(ctx)
+        sm = sm.with_costs(f0.node, f0.rate)
     traj = smooth_path(pts, sm, min_turn_radius=min_turn_radius, cruise_speed=cruise_speed,
                        max_accel=max_accel, dt=dt, keep=keep, range_maps=ranges)
     plan_time = time.perf_counter() - t0
@@ -237,8 +238,8 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
         "max_risk_crossed": round(max_risk, 4),
         "min_clearance_m": round(clear, 2) if np.isfinite(clear) else None,
         "solve_time_s": round(solve_time, 4),
-        "sweeps": int(sum(p.solution.sweeps for p in plans)),
-        "cell_updates": int(sum(p.solution.updates for p in plans)),
+        "sweeps": int(sum(p.sweeps for p in plans)),
+        "cell_updates": int(sum(p.updates for p in plans)),
         "stops": len(traj.stops),
         "legs_planned": [p.leg.index for p in plans],
         "cost": round(sum(p.cost for p in plans), 3),

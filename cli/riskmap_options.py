@@ -29,12 +29,16 @@ def _floats(n_allowed: tuple[int, ...], name: str):
         try:
             vals = tuple(float(v) for v in str(value).split(","))
         except ValueError:
-            raise click.BadParameter(f"expected {' or '.join(map(str, n_allowed))} comma-separated numbers",
-                                     param_hint=name) from None
+            raise click.BadParameter(
+                f"expected {' or '.join(map(str, n_allowed))} comma-separated numbers", param_hint=name
+            ) from None
         if len(vals) not in n_allowed:
-            raise click.BadParameter(f"expected {' or '.join(map(str, n_allowed))} comma-separated numbers, "
-                                     f"got {len(vals)}", param_hint=name)
+            raise click.BadParameter(
+                f"expected {' or '.join(map(str, n_allowed))} comma-separated numbers, got {len(vals)}",
+                param_hint=name,
+            )
         return vals
+
     return parse
 
 
@@ -58,45 +62,120 @@ class RiskMapOptions:
 
 
 _OPTIONS = [
-    click.option("--cell", type=click.FloatRange(min=0.05), default=RiskMapOptions.cell, show_default=True,
-                 help="Risk-map cell size (m): cubic cells, axis-aligned in the planning CRS."),
-    click.option("--corridor", type=click.FloatRange(min=0), default=RiskMapOptions.corridor, show_default=True,
-                 help="With --route: the grid covers the route's path widened by this many metres on each side."),
-    click.option("--bounds", callback=_floats((4, 6), "--bounds"), default=None,
-                 metavar="W,S,E,N[,ZMIN,ZMAX]",
-                 help="Grid extent in the planning CRS (m; altitudes m AMSL); overrides --route/trajectory sizing."),
-    click.option("--xi", type=click.FloatRange(min=0, min_open=True), default=RiskMapOptions.xi, show_default=True,
-                 help="Obstacle-depth scale ξ of the sensor model, eq. (5) (m): typical thickness behind a "
-                      "visible surface."),
-    click.option("--prior", type=click.FloatRange(0, 1, min_open=True, max_open=True),
-                 default=RiskMapOptions.prior, show_default=True,
-                 help="Flat prior occupancy R0 without --dem (0.5 = no knowledge)."),
-    click.option("--prior-curve", callback=_floats((3,), "--prior-curve"), default="0.40,0.05,15",
-                 show_default=True, metavar="P_GROUND,P_HIGH,SCALE",
-                 help="With --dem: prior above ground R0(h) = P_HIGH + (P_GROUND-P_HIGH)*exp(-h/SCALE), "
-                      "h = height above the DEM (m); 0.98 below the terrain."),
-    click.option("--p-clamp", callback=_floats((2,), "--p-clamp"), default="0.02,0.98", show_default=True,
-                 metavar="MIN,MAX", help="Clamp of the sensor model's probability per measurement."),
-    click.option("--r-clamp", callback=_floats((2,), "--r-clamp"), default="0.1192,0.971", show_default=True,
-                 metavar="MIN,MAX",
-                 help="Clamp of the map's probability (as OctoMap), so new obstacles are still detected."),
-    click.option("--max-range", type=click.FloatRange(min=1), default=RiskMapOptions.max_range, show_default=True,
-                 help="Useful camera range (m along the optical axis): farther cells are not updated, and the "
-                      "grid around a trajectory extends this far."),
-    click.option("--sigma-max", type=click.FloatRange(min=0, min_open=True), default=RiskMapOptions.sigma_max,
-                 show_default=True, help="Skip depth pixels whose standard deviation exceeds this (m)."),
-    click.option("--z-margin", type=click.FloatRange(min=0), default=RiskMapOptions.z_margin, show_default=True,
-                 help="The altitude axis extends this far (m) above the highest flight altitude."),
-    click.option("--footprint/--centre-only", default=True, show_default=True,
-                 help="Compare each cell with the depth at 5 points of its image footprint widened by the "
-                      "pose uncertainty (sensor model averaged) or, --centre-only, at its centre pixel only "
-                      "(the paper's method: ~2-3x faster, misses more obstacles at depth edges)."),
-    click.option("--snapshot-every", type=click.FloatRange(min=0), default=RiskMapOptions.snapshot_every,
-                 show_default=True,
-                 help="Seconds of log time between risk-map snapshots in OUTDIR/riskmap.mcap (0: final only)."),
+    click.option(
+        "--cell",
+        type=click.FloatRange(min=0.05),
+        default=RiskMapOptions.cell,
+        show_default=True,
+        help="Risk-map cell size (m): cubic cells, axis-aligned in the planning CRS.",
+    ),
+    click.option(
+        "--corridor",
+        type=click.FloatRange(min=0),
+        default=RiskMapOptions.corridor,
+        show_default=True,
+        help="With --route: the grid covers the route's path widened by this many metres on each side.",
+    ),
+    click.option(
+        "--bounds",
+        callback=_floats((4, 6), "--bounds"),
+        default=None,
+        metavar="W,S,E,N[,ZMIN,ZMAX]",
+        help="Grid extent in the planning CRS (m; altitudes m AMSL); overrides --route/trajectory sizing.",
+    ),
+    click.option(
+        "--xi",
+        type=click.FloatRange(min=0, min_open=True),
+        default=RiskMapOptions.xi,
+        show_default=True,
+        help="Obstacle-depth scale ξ of the sensor model, eq. (5) (m): typical thickness behind a "
+        "visible surface.",
+    ),
+    click.option(
+        "--prior",
+        type=click.FloatRange(0, 1, min_open=True, max_open=True),
+        default=RiskMapOptions.prior,
+        show_default=True,
+        help="Flat prior occupancy R0 without --dem (0.5 = no knowledge).",
+    ),
+    click.option(
+        "--prior-curve",
+        callback=_floats((3,), "--prior-curve"),
+        default="0.40,0.05,15",
+        show_default=True,
+        metavar="P_GROUND,P_HIGH,SCALE",
+        help="With --dem: prior above ground R0(h) = P_HIGH + (P_GROUND-P_HIGH)*exp(-h/SCALE), "
+        "h = height above the DEM (m); 0.98 below the terrain.",
+    ),
+    click.option(
+        "--p-clamp",
+        callback=_floats((2,), "--p-clamp"),
+        default="0.02,0.98",
+        show_default=True,
+        metavar="MIN,MAX",
+        help="Clamp of the sensor model's probability per measurement.",
+    ),
+    click.option(
+        "--r-clamp",
+        callback=_floats((2,), "--r-clamp"),
+        default="0.1192,0.971",
+        show_default=True,
+        metavar="MIN,MAX",
+        help="Clamp of the map's probability (as OctoMap), so new obstacles are still detected.",
+    ),
+    click.option(
+        "--max-range",
+        type=click.FloatRange(min=1),
+        default=RiskMapOptions.max_range,
+        show_default=True,
+        help="Useful camera range (m along the optical axis): farther cells are not updated, and the "
+        "grid around a trajectory extends this far.",
+    ),
+    click.option(
+        "--sigma-max",
+        type=click.FloatRange(min=0, min_open=True),
+        default=RiskMapOptions.sigma_max,
+        show_default=True,
+        help="Skip depth pixels whose standard deviation exceeds this (m).",
+    ),
+    click.option(
+        "--z-margin",
+        type=click.FloatRange(min=0),
+        default=RiskMapOptions.z_margin,
+        show_default=True,
+        help="The altitude axis extends this far (m) above the highest flight altitude.",
+    ),
+    click.option(
+        "--footprint/--centre-only",
+        default=True,
+        show_default=True,
+        help="Compare each cell with the depth at 5 points of its image footprint widened by the "
+        "pose uncertainty (sensor model averaged) or, --centre-only, at its centre pixel only "
+        "(the paper's method: ~2-3x faster, misses more obstacles at depth edges).",
+    ),
+    click.option(
+        "--snapshot-every",
+        type=click.FloatRange(min=0),
+        default=RiskMapOptions.snapshot_every,
+        show_default=True,
+        help="Seconds of log time between risk-map snapshots in OUTDIR/riskmap.mcap (0: final only).",
+    ),
 ]
-_NAMES = ["cell", "corridor", "bounds", "xi", "prior", "prior_curve", "p_clamp", "r_clamp", "max_range",
-          "sigma_max", "z_margin", "snapshot_every", "footprint"]
+_NAMES = [
+    "cell",
+    "corridor",
+    "bounds",
+    "xi",
+    "prior",
+    "prior_curve",
+    "p_clamp",
+    "r_clamp",
+    "max_range",
+    "sigma_max",
+    "z_margin",
+    "snapshot_every",
+    "footprint",
+]
 
 
 def riskmap_options(func):
@@ -108,8 +187,9 @@ def riskmap_options(func):
         for n in ("p_clamp", "r_clamp"):
             lo, hi = vals[n]
             if not 0 < lo < hi < 1:
-                raise click.BadParameter(f"need 0 < MIN < MAX < 1, got {lo},{hi}",
-                                         param_hint="--" + n.replace("_", "-"))
+                raise click.BadParameter(
+                    f"need 0 < MIN < MAX < 1, got {lo},{hi}", param_hint="--" + n.replace("_", "-")
+                )
         return func(*args, riskmap_opts=RiskMapOptions(**vals), **kwargs)
 
     for opt in reversed(_OPTIONS):
@@ -117,8 +197,16 @@ def riskmap_options(func):
     return wrapper
 
 
-def make_riskmap_sink(options: RiskMapOptions, *, route=None, dem_path=None, trajectory=None,
-                      crs: str | None = None, outdir, png=None):
+def make_riskmap_sink(
+    options: RiskMapOptions,
+    *,
+    route=None,
+    dem_path=None,
+    trajectory=None,
+    crs: str | None = None,
+    outdir,
+    png=None,
+):
     """Build the grid, the prior and the :class:`~uavnav.riskmap_io.RiskMapSink`.
 
     Parameters
@@ -173,8 +261,11 @@ def make_riskmap_sink(options: RiskMapOptions, *, route=None, dem_path=None, tra
     flight_z = np.concatenate(flight_z) if flight_z else np.array([])
 
     spec2d = make_grid(crs, bounds, (0.0, options.cell), options.cell)
-    ground = (ground_from_dem(spec2d, dem_path) if dem_path is not None
-              else np.full((spec2d.ny, spec2d.nx), np.nan, np.float32))
+    ground = (
+        ground_from_dem(spec2d, dem_path)
+        if dem_path is not None
+        else np.full((spec2d.ny, spec2d.nx), np.nan, np.float32)
+    )
     if options.bounds is not None and len(options.bounds) == 6:
         z_span = tuple(options.bounds[4:])
     else:
@@ -189,8 +280,15 @@ def make_riskmap_sink(options: RiskMapOptions, *, route=None, dem_path=None, tra
     else:
         prior = options.prior
         prior_desc = f"flat R0 = {options.prior:g} (no DEM)"
-    rm = RiskMap(spec, prior, xi=options.xi, p_clamp=options.p_clamp, r_clamp=options.r_clamp,
-                 max_range=options.max_range, sigma_max=options.sigma_max, footprint=options.footprint)
+    rm = RiskMap(
+        spec,
+        prior,
+        xi=options.xi,
+        p_clamp=options.p_clamp,
+        r_clamp=options.r_clamp,
+        max_range=options.max_range,
+        sigma_max=options.sigma_max,
+        footprint=options.footprint,
+    )
     tags = {"UAVNAV_PRIOR_MODEL": prior_desc, "UAVNAV_CELL_SIZE_M": f"{spec.cell:g}"}
-    return RiskMapSink(rm, outdir, ground=ground, tags=tags, png=png,
-                       snapshot_every=options.snapshot_every)
+    return RiskMapSink(rm, outdir, ground=ground, tags=tags, png=png, snapshot_every=options.snapshot_every)

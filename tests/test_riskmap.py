@@ -90,11 +90,13 @@ def test_sensor_model_reference_check_values():
     np.testing.assert_allclose(p, [0.022626, 0.48955, 0.8811, 0.335859], atol=6e-6)
 
 
-@pytest.mark.parametrize("s,sigma,xi,r0", [(-0.7, 0.5, 2.0, 0.3), (0.4, 1.3, 0.8, 0.6),
-                                            (2.5, 0.3, 1.5, 0.1), (6.0, 2.0, 3.0, 0.5)])
+@pytest.mark.parametrize(
+    "s,sigma,xi,r0", [(-0.7, 0.5, 2.0, 0.3), (0.4, 1.3, 0.8, 0.6), (2.5, 0.3, 1.5, 0.1), (6.0, 2.0, 3.0, 0.5)]
+)
 def test_sensor_model_matches_direct_integration(s, sigma, xi, r0):
     """Brute-force twin: surface D ~ N(0, σ²), cell at s; occupied iff D ≤ s ≤ D + T, T Rayleigh(ξ);
     behind the obstacle (s > D + T) the cell keeps the prior."""
+
     def integrand(dd):
         u = s - dd  # depth of the cell behind the surface
         p_inside = np.exp(-u * u / (2 * xi * xi))  # P(T >= u)
@@ -139,8 +141,9 @@ def test_law4_independent_measurements_commute_and_match_paper_form():
     b = update_logodds(update_logodds(logit(r), p2, r0), p1, r0)
     np.testing.assert_allclose(a, b, atol=1e-12)
     # the paper's probability form of (4) is the same law
-    np.testing.assert_allclose(update_probability(r, p1, r0), 1 / (1 + np.exp(-update_logodds(logit(r), p1, r0))),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        update_probability(r, p1, r0), 1 / (1 + np.exp(-update_logodds(logit(r), p1, r0))), atol=1e-12
+    )
     # from the prior, one update gives exactly p (R_1 = p when R_0 = prior)
     np.testing.assert_allclose(update_probability(r0, p1, r0), p1, atol=1e-12)
 
@@ -168,7 +171,7 @@ def test_wall_seen_head_on_occupied_at_depth_free_before_prior_behind():
     in_fov = (np.abs(yy) < 0.8 * xx) & (np.abs(zz) < 0.6 * xx) & (xx > 2)
     face = in_fov & (xx == 41.0)
     front = in_fov & (xx < 37.0)
-    behind = (xx > 40 + 4 * rm.xi + spec.cell)
+    behind = xx > 40 + 4 * rm.xi + spec.cell
     assert face.sum() > 100 and front.sum() > 1000
     assert np.all(R[face] > 0.8), R[face].min()
     assert np.all(R[front] < 0.2), R[front].max()
@@ -201,7 +204,10 @@ def brute_force_update(rm: RiskMap, depth, var, K, T):
                 if not (d > 0) or not np.isfinite(dv):
                     continue
                 sig = np.sqrt(dv + spec.cell**2 / 12)
-                if sig > rm.sigma_max or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell:
+                if (
+                    sig > rm.sigma_max
+                    or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell
+                ):
                     continue
                 r0 = rm.prior[k, i, j]
                 p = np.clip(sensor_model(pc[2] - d, sig, rm.xi, r0), *rm.p_clamp)
@@ -301,8 +307,17 @@ def test_dem_prior_marks_cells_under_the_terrain_occupied(tmp_path):
     xs = west + (np.arange(n) + 0.5) * res
     dem = np.tile(100.0 + 0.2 * (xs - west), (n, 1)).astype(np.float32)
     path = tmp_path / "dem.tif"
-    with rasterio.open(path, "w", driver="GTiff", width=n, height=n, count=1, dtype="float32",
-                       crs="EPSG:32610", transform=Affine(res, 0, west, 0, -res, north)) as dst:
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=n,
+        height=n,
+        count=1,
+        dtype="float32",
+        crs="EPSG:32610",
+        transform=Affine(res, 0, west, 0, -res, north),
+    ) as dst:
         dst.write(dem, 1)
     spec = GridSpec("EPSG:32610", west + 20, north - 20, 90.0, 2.0, 60, 50, 40)
     ground = ground_from_dem(spec, path)
@@ -314,7 +329,7 @@ def test_dem_prior_marks_cells_under_the_terrain_occupied(tmp_path):
     above = zc - 1.0 >= ground[None]
     assert below.sum() > 1000 and above.sum() > 1000
     assert np.all(r0[below] == pytest.approx(curve.p_under))
-    h = (zc - ground[None])
+    h = zc - ground[None]
     np.testing.assert_allclose(r0[above], curve(h[above]), rtol=1e-5)
     assert curve(0) > curve(10) > curve(50) > curve.p_high
     # cut cells lie between, and the prior decreases up every column
@@ -329,7 +344,9 @@ def test_grid_extent_helpers():
     assert b == (900.0, 1900.0, 1600.0, 2400.0)
     zs = altitude_span(np.array([[250.0, 310.0]]), [400.0, 420.0], margin=20.0, reach=150.0)
     assert zs == (240.0, 440.0)  # lowest terrain minus 10 m so cells under the surface are in
-    assert altitude_span(np.array([[50.0]]), [400.0], reach=150.0)[0] == 250.0 - 10.0  # camera cannot see deeper
+    assert (
+        altitude_span(np.array([[50.0]]), [400.0], reach=150.0)[0] == 250.0 - 10.0
+    )  # camera cannot see deeper
     spec = make_grid("EPSG:32610", (901.0, 1901.0, 1599.0, 2399.0), (241.0, 439.0), 2.0)
     assert spec.west == 900.0 and spec.north == 2400.0 and spec.z_bottom == 240.0
     assert spec.east >= 1599.0 and spec.south <= 1901.0 and spec.z_top >= 439.0
@@ -375,7 +392,10 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
                     if not (d > 0) or not np.isfinite(dvar):
                         continue
                     sig = np.sqrt(dvar + cvar + along)
-                    if sig > rm.sigma_max or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell:
+                    if (
+                        sig > rm.sigma_max
+                        or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell
+                    ):
                         continue
                     n_used += 1
                     s = pc[2] - d

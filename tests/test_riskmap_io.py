@@ -9,8 +9,8 @@ import rasterio
 from affine import Affine
 from click.testing import CliRunner
 from test_riskmap import H_TEST, K_TEST, W_TEST, look_at, render_depth
-
 from uavnav.cli.riskmap_options import RiskMapOptions, make_riskmap_sink, riskmap_options
+
 from uavnav.errors import InputError
 from uavnav.grid import GridSpec, read_riskmap
 from uavnav.riskmap import RiskMap
@@ -41,8 +41,14 @@ def test_geotiff_round_trip_and_mcap_snapshots(tmp_path):
     ground = np.full((spec.ny, spec.nx), Z0 + 4.0, np.float32)
     box = (W0 + 70.0, N0 - 46.0, Z0 + 4.0, W0 + 76.0, N0 - 34.0, Z0 + 24.0)
     rm = RiskMap(spec, prior, xi=2.0)
-    with RiskMapSink(rm, tmp_path, ground=ground, snapshot_every=0.35, png=tmp_path / "riskmap.png",
-                     tags={"UAVNAV_PRIOR_MODEL": "flat 0.3 (test)"}) as sink:
+    with RiskMapSink(
+        rm,
+        tmp_path,
+        ground=ground,
+        snapshot_every=0.35,
+        png=tmp_path / "riskmap.png",
+        tags={"UAVNAV_PRIOR_MODEL": "flat 0.3 (test)"},
+    ) as sink:
         T_last = fly(sink, boxes=[box])
     final = rm.probability()
 
@@ -69,7 +75,7 @@ def test_geotiff_round_trip_and_mcap_snapshots(tmp_path):
     assert read_grid_metadata(tmp_path / "riskmap.mcap") == spec
     snaps = list(iter_snapshots(tmp_path / "riskmap.mcap"))
     assert [round(s.t, 3) for s in snaps] == [50.0, 50.4, 50.8, 51.1]  # every 0.35 s + the last frame
-    np.testing.assert_array_equal(snaps[-1].risk, final)
+    np.testing.assert_allclose(snaps[-1].risk, final, atol=0.5 / 255 + 1e-7)  # stored as uint8
     np.testing.assert_allclose(snaps[-1].position, T_last[:3, 3], atol=1e-6)
     assert all(s.spec == spec and s.risk.dtype == np.float32 for s in snaps)
     # the map grows: more cells leave the prior over time
@@ -97,8 +103,17 @@ def test_iter_snapshots_rejects_other_files(tmp_path):
 def test_riskmap_options_and_sink_factory(tmp_path):
     # a DEM: flat terrain at Z0 + 4 over the scene
     dem = tmp_path / "dem.tif"
-    with rasterio.open(dem, "w", driver="GTiff", width=200, height=200, count=1, dtype="float32", crs=CRS,
-                       transform=Affine(1.0, 0, W0 - 40, 0, -1.0, N0 + 40)) as dst:
+    with rasterio.open(
+        dem,
+        "w",
+        driver="GTiff",
+        width=200,
+        height=200,
+        count=1,
+        dtype="float32",
+        crs=CRS,
+        transform=Affine(1.0, 0, W0 - 40, 0, -1.0, N0 + 40),
+    ) as dst:
         dst.write(np.full((1, 200, 200), Z0 + 4.0, np.float32))
     got = {}
 
@@ -107,8 +122,19 @@ def test_riskmap_options_and_sink_factory(tmp_path):
     def cmd(riskmap_opts):
         got["opts"] = riskmap_opts
 
-    r = CliRunner().invoke(cmd, ["--cell", "2", "--xi", "1.5", "--bounds", f"{W0},{N0 - 80},{W0 + 120},{N0}",
-                                 "--snapshot-every", "0"])
+    r = CliRunner().invoke(
+        cmd,
+        [
+            "--cell",
+            "2",
+            "--xi",
+            "1.5",
+            "--bounds",
+            f"{W0},{N0 - 80},{W0 + 120},{N0}",
+            "--snapshot-every",
+            "0",
+        ],
+    )
     assert r.exit_code == 0, r.output
     opts = got["opts"]
     assert opts.xi == 1.5 and opts.bounds == (W0, N0 - 80, W0 + 120, N0) and opts.p_clamp == (0.02, 0.98)
@@ -146,8 +172,14 @@ def test_end_to_end_on_the_samples_against_simulator_truth(samples, tmp_path):
     n = 60  # the first 6 s of the flight
     opts = RiskMapOptions(max_range=100.0)
     traj = truth.T_map_cam[:n, :3, 3]
-    sink = make_riskmap_sink(opts, dem_path=samples / "dem.tif", trajectory=traj, crs=truth.crs,
-                             outdir=tmp_path, png=tmp_path / "riskmap.png")
+    sink = make_riskmap_sink(
+        opts,
+        dem_path=samples / "dem.tif",
+        trajectory=traj,
+        crs=truth.crs,
+        outdir=tmp_path,
+        png=tmp_path / "riskmap.png",
+    )
     spec = sink.spec
     rng = np.random.default_rng(0)
     vis = np.zeros(spec.shape, np.uint16)
@@ -187,4 +219,4 @@ def test_end_to_end_on_the_samples_against_simulator_truth(samples, tmp_path):
     assert np.max(np.abs(data.risk[unseen] - data.prior[unseen])) < 0.02
     assert np.all(data.risk[unseen & (data.prior > 0.97)] > 0.97)
     snaps = list(iter_snapshots(tmp_path / "riskmap.mcap"))
-    np.testing.assert_array_equal(snaps[-1].risk, data.risk)
+    np.testing.assert_allclose(snaps[-1].risk, data.risk, atol=0.5 / 255 + 1e-7)

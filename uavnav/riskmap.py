@@ -158,13 +158,19 @@ def _sensor_model_scalar(s, sig, xi, r0):
     # eq. (5) corrected; the same expression as sensor_model
     q2 = sig * sig + xi * xi
     q = math.sqrt(q2)
-    return r0 * _ndtr(s / sig) + (1.0 - r0) * (xi / q) * math.exp(-(s * s) / (2.0 * q2)) * _ndtr(xi * s / (sig * q))
+    return r0 * _ndtr(s / sig) + (1.0 - r0) * (xi / q) * math.exp(-(s * s) / (2.0 * q2)) * _ndtr(
+        xi * s / (sig * q)
+    )
 
 
 @nb.njit(cache=True, inline="always")
 def _quad(c, x, y, z):
-    return (c[0, 0] * x * x + c[1, 1] * y * y + c[2, 2] * z * z
-            + 2.0 * (c[0, 1] * x * y + c[0, 2] * x * z + c[1, 2] * y * z))
+    return (
+        c[0, 0] * x * x
+        + c[1, 1] * y * y
+        + c[2, 2] * z * z
+        + 2.0 * (c[0, 1] * x * y + c[0, 2] * x * z + c[1, 2] * y * z)
+    )
 
 
 @nb.njit(cache=True, inline="always")
@@ -187,10 +193,44 @@ def _interval(a, b, lo, hi):
 
 
 @nb.njit(cache=True)
-def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north, zb, cell,
-                   Rt, t, K, depth, var, min_range, far, cell_var, pos_cov_cam, ang_cov_cam, const_var,
-                   sigma_max, rel_sigma_max, max_range, xi, pmin, pmax, lmin, lmax, n_samples, w_centre,
-                   lat_to_depth):
+def _update_kernel(
+    logodds,
+    l0,
+    prior,
+    obs,
+    k0,
+    k1,
+    i0,
+    i1,
+    j0,
+    j1,
+    west,
+    north,
+    zb,
+    cell,
+    Rt,
+    t,
+    K,
+    depth,
+    var,
+    min_range,
+    far,
+    cell_var,
+    pos_cov_cam,
+    ang_cov_cam,
+    const_var,
+    sigma_max,
+    rel_sigma_max,
+    max_range,
+    xi,
+    pmin,
+    pmax,
+    lmin,
+    lmax,
+    n_samples,
+    w_centre,
+    lat_to_depth,
+):
     """Update the cells of the block [k0:k1, i0:i1, j0:j1] in place; returns counts.
 
     Per cell: camera-frame centre, projection, depth lookup, σ, sensor model (5), law (4)
@@ -225,9 +265,12 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
             lo, hi = _interval(az - min_range, bz, lo, hi)
             lo, hi = _interval(far - az, -bz, lo, hi)
             # -0.5 <= u < w - 0.5 and -0.5 <= v < h - 0.5, multiplied by z > 0
-            lo, hi = _interval(fx * ax + sk * ay + (cx + 0.5) * az, fx * bx + sk * by + (cx + 0.5) * bz, lo, hi)
-            lo, hi = _interval((w - 0.5 - cx) * az - fx * ax - sk * ay, (w - 0.5 - cx) * bz - fx * bx - sk * by,
-                               lo, hi)
+            lo, hi = _interval(
+                fx * ax + sk * ay + (cx + 0.5) * az, fx * bx + sk * by + (cx + 0.5) * bz, lo, hi
+            )
+            lo, hi = _interval(
+                (w - 0.5 - cx) * az - fx * ax - sk * ay, (w - 0.5 - cx) * bz - fx * bx - sk * by, lo, hi
+            )
             lo, hi = _interval(fy * ay + (cy + 0.5) * az, fy * by + (cy + 0.5) * bz, lo, hi)
             lo, hi = _interval((h - 0.5 - cy) * az - fy * ay, (h - 0.5 - cy) * bz - fy * by, lo, hi)
             for j in range(lo, hi):
@@ -250,7 +293,9 @@ def _update_kernel(logodds, l0, prior, obs, k0, k1, i0, i1, j0, j1, west, north,
                     r2 = xc * xc + yc * yc + zc * zc
                     qp = _quad(pos_cov_cam, xc, yc, zc) / r2
                     var_al += qp
-                    var_lat += 0.5 * (pos_trace - qp) + 0.5 * (ang_trace * r2 - _quad(ang_cov_cam, xc, yc, zc))
+                    var_lat += 0.5 * (pos_trace - qp) + 0.5 * (
+                        ang_trace * r2 - _quad(ang_cov_cam, xc, yc, zc)
+                    )
                 if n_samples == 1:
                     # the paper's centre sample only: the lateral pose error becomes a depth error
                     var_al += (var_lat - cell_var) * lat_to_depth
@@ -363,13 +408,16 @@ class HeightPrior:
         return self.p_high + (self.p_ground - self.p_high) * np.exp(-h / self.scale)
 
     def describe(self) -> str:
-        return (f"R0(h) = {self.p_high:g} + ({self.p_ground:g} - {self.p_high:g})*exp(-h/{self.scale:g} m) "
-                f"above ground (h = height above the DEM), {self.p_under:g} below it, "
-                "volume-weighted in cells cut by the surface")
+        return (
+            f"R0(h) = {self.p_high:g} + ({self.p_ground:g} - {self.p_high:g})*exp(-h/{self.scale:g} m) "
+            f"above ground (h = height above the DEM), {self.p_under:g} below it, "
+            "volume-weighted in cells cut by the surface"
+        )
 
 
-def prior_from_dem(spec: GridSpec, ground: np.ndarray, curve: HeightPrior | None = None,
-                   flat: float = 0.5) -> np.ndarray:
+def prior_from_dem(
+    spec: GridSpec, ground: np.ndarray, curve: HeightPrior | None = None, flat: float = 0.5
+) -> np.ndarray:
     """Prior R_0 per cell from the terrain elevation of each grid column.
 
     Parameters
@@ -401,7 +449,9 @@ def prior_from_dem(spec: GridSpec, ground: np.ndarray, curve: HeightPrior | None
     g = ground[None]
     frac_under = np.clip((g - z_lo[:, None, None]) / spec.cell, 0.0, 1.0)
     # height above ground of the free part of the cell: its middle
-    z_free_mid = np.maximum(zc[:, None, None] - 0.5 * spec.cell, g) / 2 + (zc[:, None, None] + 0.5 * spec.cell) / 2
+    z_free_mid = (
+        np.maximum(zc[:, None, None] - 0.5 * spec.cell, g) / 2 + (zc[:, None, None] + 0.5 * spec.cell) / 2
+    )
     above = curve(z_free_mid - g)
     r0 = frac_under * curve.p_under + (1.0 - frac_under) * above
     r0 = np.where(np.isfinite(g), r0, flat)
@@ -423,9 +473,13 @@ def ground_from_dem(spec: GridSpec, dem_path) -> np.ndarray:
     try:
         with rasterio.open(dem_path) as src:
             reproject(
-                source=rasterio.band(src, 1), destination=out,
-                src_nodata=src.nodata, dst_transform=spec.transform, dst_crs=as_crs(spec.crs),
-                dst_nodata=np.nan, resampling=Resampling.average,
+                source=rasterio.band(src, 1),
+                destination=out,
+                src_nodata=src.nodata,
+                dst_transform=spec.transform,
+                dst_crs=as_crs(spec.crs),
+                dst_nodata=np.nan,
+                resampling=Resampling.average,
             )
     except rasterio.errors.RasterioIOError as exc:
         raise InputError(f"cannot read DEM {dem_path}: {exc}") from exc
@@ -448,8 +502,12 @@ def extent_around_route(route, corridor: float) -> Bounds:
         raise InputError(f"--corridor must be >= 0 m, got {corridor}")
     xy = route.path_xy if route.path_xy is not None and len(route.path_xy) >= 2 else route.xy
     xy = np.asarray(xy, dtype=float)
-    return (float(xy[:, 0].min() - corridor), float(xy[:, 1].min() - corridor),
-            float(xy[:, 0].max() + corridor), float(xy[:, 1].max() + corridor))
+    return (
+        float(xy[:, 0].min() - corridor),
+        float(xy[:, 1].min() - corridor),
+        float(xy[:, 0].max() + corridor),
+        float(xy[:, 1].max() + corridor),
+    )
 
 
 def extent_around_trajectory(positions, reach: float) -> Bounds:
@@ -460,8 +518,12 @@ def extent_around_trajectory(positions, reach: float) -> Bounds:
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or len(p) == 0:
         raise InputError("the trajectory is empty: cannot size the risk-map grid")
-    return (float(p[:, 0].min() - reach), float(p[:, 1].min() - reach),
-            float(p[:, 0].max() + reach), float(p[:, 1].max() + reach))
+    return (
+        float(p[:, 0].min() - reach),
+        float(p[:, 1].min() - reach),
+        float(p[:, 0].max() + reach),
+        float(p[:, 1].max() + reach),
+    )
 
 
 def intersect_bounds(a: Bounds, b: Bounds) -> Bounds:
@@ -495,8 +557,9 @@ def altitude_span(ground, flight_z, margin: float = 20.0, reach: float = 150.0) 
     return bottom, top
 
 
-def make_grid(crs: str, bounds: Bounds, z_span: tuple[float, float], cell: float,
-              max_cells: float = 60e6) -> GridSpec:
+def make_grid(
+    crs: str, bounds: Bounds, z_span: tuple[float, float], cell: float, max_cells: float = 60e6
+) -> GridSpec:
     """A :class:`GridSpec` covering ``bounds`` × ``z_span`` with cubic ``cell`` m cells.
 
     The corners are snapped outwards to multiples of the cell size (so grids of the same
@@ -518,9 +581,18 @@ def make_grid(crs: str, bounds: Bounds, z_span: tuple[float, float], cell: float
     if nx * ny * nz > max_cells:
         raise InputError(
             f"risk-map grid of {nx}x{ny}x{nz} = {nx * ny * nz / 1e6:.0f} M cells of {cell:g} m is too large "
-            f"(limit {max_cells / 1e6:.0f} M): use a larger --cell, a narrower --corridor or --bounds")
-    return GridSpec(crs=crs, west=float(west), north=float(north), z_bottom=float(z_bottom),
-                    cell=float(cell), nx=int(nx), ny=int(ny), nz=int(nz))
+            f"(limit {max_cells / 1e6:.0f} M): use a larger --cell, a narrower --corridor or --bounds"
+        )
+    return GridSpec(
+        crs=crs,
+        west=float(west),
+        north=float(north),
+        z_bottom=float(z_bottom),
+        cell=float(cell),
+        nx=int(nx),
+        ny=int(ny),
+        nz=int(nz),
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -576,12 +648,21 @@ class RiskMap:
         centre-pixel method (same result to float32 rounding; about 8x slower).
     """
 
-    def __init__(self, spec: GridSpec, prior=0.5, *, xi: float = 3.0,
-                 p_clamp: tuple[float, float] = (0.02, 0.98),
-                 r_clamp: tuple[float, float] = (0.1192, 0.971),
-                 max_range: float = 150.0, min_range: float = 0.5,
-                 sigma_max: float = 4.0, rel_sigma_max: float = 0.15, footprint: bool = True,
-                 engine: str = "numba"):
+    def __init__(
+        self,
+        spec: GridSpec,
+        prior=0.5,
+        *,
+        xi: float = 3.0,
+        p_clamp: tuple[float, float] = (0.02, 0.98),
+        r_clamp: tuple[float, float] = (0.1192, 0.971),
+        max_range: float = 150.0,
+        min_range: float = 0.5,
+        sigma_max: float = 4.0,
+        rel_sigma_max: float = 0.15,
+        footprint: bool = True,
+        engine: str = "numba",
+    ):
         if engine not in ("numba", "numpy"):
             raise ValueError(f"engine must be 'numba' or 'numpy', got {engine!r}")
         self.engine = engine
@@ -639,14 +720,22 @@ class RiskMap:
 
     # -- geometry ------------------------------------------------------------------------
 
-    def frustum_block(self, K: np.ndarray, width: int, height: int, T_map_cam: np.ndarray,
-                      far: float) -> tuple[slice, slice, slice] | None:
+    def frustum_block(
+        self, K: np.ndarray, width: int, height: int, T_map_cam: np.ndarray, far: float
+    ) -> tuple[slice, slice, slice] | None:
         """Index box (k, i, j slices) of the grid enclosing the view frustum up to ``far`` m."""
         R = T_map_cam[:3, :3]
         t = T_map_cam[:3, 3]
         kinv = np.linalg.inv(K)
-        px = np.array([[-0.5, -0.5, 1], [width - 0.5, -0.5, 1], [-0.5, height - 0.5, 1],
-                       [width - 0.5, height - 0.5, 1]], float)
+        px = np.array(
+            [
+                [-0.5, -0.5, 1],
+                [width - 0.5, -0.5, 1],
+                [-0.5, height - 0.5, 1],
+                [width - 0.5, height - 0.5, 1],
+            ],
+            float,
+        )
         rays = px @ kinv.T  # z = 1
         pts = np.concatenate([rays * self.min_range, rays * far]) @ R.T + t
         lo = pts.min(axis=0)
@@ -665,8 +754,9 @@ class RiskMap:
 
     # -- update --------------------------------------------------------------------------
 
-    def update(self, depth: np.ndarray, var: np.ndarray, K: np.ndarray, T_map_cam: np.ndarray,
-               pose_sigma=0.0) -> UpdateStats:
+    def update(
+        self, depth: np.ndarray, var: np.ndarray, K: np.ndarray, T_map_cam: np.ndarray, pose_sigma=0.0
+    ) -> UpdateStats:
         """Fuse one depth map into the grid (sensor model (5) + updating law (4)).
 
         Parameters
@@ -744,15 +834,43 @@ class RiskMap:
         lmin, lmax = (float(x) for x in logit(np.array(self.r_clamp)))
         sp = self.spec
         n_view, n_meas, changed = _update_kernel(
-            self.logodds, self._l0, self.prior, self.observations,
-            ks.start, ks.stop, is_.start, is_.stop, js.start, js.stop,
-            sp.west, sp.north, sp.z_bottom, sp.cell, np.ascontiguousarray(R.T), T[:3, 3].copy(), K,
-            np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(var, dtype=np.float32),
-            self.min_range, float(far), sp.cell ** 2 / 12.0, np.ascontiguousarray(cov_cam),
-            np.ascontiguousarray(ang_cam), const_var,
-            self.sigma_max, self.rel_sigma_max, self.max_range, self.xi,
-            self.p_clamp[0], self.p_clamp[1], lmin, lmax, 5 if self.footprint else 1,
-            1.0 / 3.0 if self.footprint else 1.0, 1.0)
+            self.logodds,
+            self._l0,
+            self.prior,
+            self.observations,
+            ks.start,
+            ks.stop,
+            is_.start,
+            is_.stop,
+            js.start,
+            js.stop,
+            sp.west,
+            sp.north,
+            sp.z_bottom,
+            sp.cell,
+            np.ascontiguousarray(R.T),
+            T[:3, 3].copy(),
+            K,
+            np.ascontiguousarray(depth, dtype=np.float32),
+            np.ascontiguousarray(var, dtype=np.float32),
+            self.min_range,
+            float(far),
+            sp.cell**2 / 12.0,
+            np.ascontiguousarray(cov_cam),
+            np.ascontiguousarray(ang_cam),
+            const_var,
+            self.sigma_max,
+            self.rel_sigma_max,
+            self.max_range,
+            self.xi,
+            self.p_clamp[0],
+            self.p_clamp[1],
+            lmin,
+            lmax,
+            5 if self.footprint else 1,
+            1.0 / 3.0 if self.footprint else 1.0,
+            1.0,
+        )
         self.cell_updates += changed
         return UpdateStats(block, int(n_view), int(n_meas), int(changed))
 
@@ -767,8 +885,10 @@ class RiskMap:
         dy = (self._yc[is_] - t[1]).astype(np.float32)
         dz = (self._zc[ks] - t[2]).astype(np.float32)
         ni, nj = len(dy), len(dx)
-        cam = [Rt[a, 2][None] * dz[:, None, None] + Rt[a, 1] * dy[None, :, None] + Rt[a, 0] * dx[None, None, :]
-               for a in range(3)]
+        cam = [
+            Rt[a, 2][None] * dz[:, None, None] + Rt[a, 1] * dy[None, :, None] + Rt[a, 0] * dx[None, None, :]
+            for a in range(3)
+        ]
         zc = cam[2]
         inview = (zc > self.min_range) & (zc < far)
         sel = np.flatnonzero(inview)
@@ -790,7 +910,7 @@ class RiskMap:
         dv = var.ravel()[pix]
         ok = (d > 0) & np.isfinite(dv) & ~np.isnan(d)
         # variance of s: depth + pose along the ray + the cell's own extent (uniform, c²/12)
-        s2 = dv + np.float32(self.spec.cell ** 2 / 12.0)
+        s2 = dv + np.float32(self.spec.cell**2 / 12.0)
         s2 = s2 + self._pose_variance(pose_sigma, R, xs, ys, zs)
         sig = np.sqrt(s2)
         dfin = np.where(np.isfinite(d), d, np.float32(self.max_range))
@@ -818,7 +938,7 @@ class RiskMap:
         l_flat[gidx] = l_new
         # a cell counts as observed if it changed or was not hidden far behind the surface
         ch = np.abs(l_new - l_old) > 1e-3
-        seen = (s < 3.0 * np.sqrt(sig * sig + self.xi ** 2)) | ch
+        seen = (s < 3.0 * np.sqrt(sig * sig + self.xi**2)) | ch
         o_flat = self.observations.reshape(-1)
         og = gidx[seen]
         o_flat[og] = np.minimum(o_flat[og], 65534) + 1
@@ -833,8 +953,12 @@ class RiskMap:
 
         def quad(m):
             m = m.astype(np.float32)
-            return (m[0, 0] * xs * xs + m[1, 1] * ys * ys + m[2, 2] * zs * zs
-                    + 2 * (m[0, 1] * xs * ys + m[0, 2] * xs * zs + m[1, 2] * ys * zs))
+            return (
+                m[0, 0] * xs * xs
+                + m[1, 1] * ys * ys
+                + m[2, 2] * zs * zs
+                + 2 * (m[0, 1] * xs * ys + m[0, 2] * xs * zs + m[1, 2] * ys * zs)
+            )
 
         rng2 = xs * xs + ys * ys + zs * zs
         along = quad(c) / rng2

@@ -8,8 +8,9 @@ updates a :class:`~uavnav.riskmap.RiskMap` and writes, in ``OUTDIR``:
   ==========================  =========================  ===========================================
   topic                       schema                     content
   ==========================  =========================  ===========================================
-  ``/riskmap/voxels``         foxglove.VoxelGrid         R per cell, field ``risk`` float32, every
-                                                         ``snapshot_every`` s and at the end
+  ``/riskmap/voxels``         foxglove.VoxelGrid         R per cell, field ``risk`` uint8 =
+                                                         round(255 R), every ``snapshot_every`` s
+                                                         of log time and at the last frame
   ``/riskmap/camera_pose``    foxglove.PoseInFrame       camera pose per frame (frame ``riskmap``)
   ``/riskmap/trajectory``     foxglove.PosesInFrame      camera positions so far, with each snapshot
   ``/tf``                     foxglove.FrameTransform    ``riskmap`` -> ``camera_optical`` per frame
@@ -58,7 +59,7 @@ class Snapshot:
     """One risk-map snapshot read from ``riskmap.mcap``."""
 
     t: float  # s, the log's time base
-    risk: np.ndarray  # (nz, ny, nx) float32, posterior R
+    risk: np.ndarray  # (nz, ny, nx) float32, posterior R (stored to 1/255)
     spec: GridSpec
     position: np.ndarray  # (3,) map frame (x, y m in the CRS, z m AMSL): camera at time t
 
@@ -87,22 +88,35 @@ def grid_origin(spec: GridSpec) -> np.ndarray:
     return np.array([spec.west, spec.south, spec.z_bottom], float)
 
 
+def quantize_risk(risk: np.ndarray) -> np.ndarray:
+    """R in [0, 1] -> uint8 round(255 R) (the snapshots' storage; resolution 0.002)."""
+    return np.round(np.clip(np.asarray(risk, np.float32), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
 def voxel_grid_message(t: float, risk: np.ndarray, spec: GridSpec):
-    """A ``foxglove.VoxelGrid`` of R in frame ``riskmap`` (rows south to north)."""
+    """A ``foxglove.VoxelGrid`` of R in frame ``riskmap`` (rows south to north).
+
+    One field ``risk``, uint8 = round(255 R): 16x smaller than float32 after zstd and
+    plenty for display and replanning (colour range 0..255 in Foxglove).
+    """
     from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
     from foxglove_schemas_protobuf.Pose_pb2 import Pose
     from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
     from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
     from foxglove_schemas_protobuf.VoxelGrid_pb2 import VoxelGrid
 
-    data = np.ascontiguousarray(np.asarray(risk, np.float32)[:, ::-1, :])
+    data = np.ascontiguousarray(quantize_risk(risk)[:, ::-1, :])
     return VoxelGrid(
-        timestamp=_timestamp(t), frame_id=GRID_FRAME,
+        timestamp=_timestamp(t),
+        frame_id=GRID_FRAME,
         pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=Quaternion(x=0, y=0, z=0, w=1)),
-        row_count=spec.ny, column_count=spec.nx,
+        row_count=spec.ny,
+        column_count=spec.nx,
         cell_size=Vector3(x=spec.cell, y=spec.cell, z=spec.cell),
-        slice_stride=4 * spec.nx * spec.ny, row_stride=4 * spec.nx, cell_stride=4,
-        fields=[PackedElementField(name="risk", offset=0, type=PackedElementField.FLOAT32)],
+        slice_stride=spec.nx * spec.ny,
+        row_stride=spec.nx,
+        cell_stride=1,
+        fields=[PackedElementField(name="risk", offset=0, type=PackedElementField.UINT8)],
         data=data.tobytes(),
     )
 
@@ -132,13 +146,24 @@ class RiskMapSink:
         Write the figure of :func:`plot_riskmap` there at the end.
     """
 
-    def __init__(self, riskmap: RiskMap, outdir, *, ground: np.ndarray | None = None,
-                 snapshot_every: float | None = 1.0, tags: dict | None = None, png=None):
+    def __init__(
+        self,
+        riskmap: RiskMap,
+        outdir,
+        *,
+        ground: np.ndarray | None = None,
+        snapshot_every: float | None = 1.0,
+        tags: dict | None = None,
+        png=None,
+    ):
         self.map = riskmap
         self.spec = riskmap.spec
         self.outdir = Path(outdir)
-        self.ground = (np.full((self.spec.ny, self.spec.nx), np.nan, np.float32) if ground is None
-                       else np.asarray(ground, np.float32))
+        self.ground = (
+            np.full((self.spec.ny, self.spec.nx), np.nan, np.float32)
+            if ground is None
+            else np.asarray(ground, np.float32)
+        )
         if self.ground.shape != (self.spec.ny, self.spec.nx):
             raise InputError(f"ground shape {self.ground.shape} does not match the grid")
         self.snapshot_every = snapshot_every
@@ -167,25 +192,42 @@ class RiskMapSink:
         self._writer = Writer(fh)
         self._stack.callback(self._writer.finish)  # runs before the file closes and is renamed
         sp = self.spec
-        self._writer.add_metadata(METADATA_NAME, {
-            "crs": sp.crs, "west": repr(sp.west), "north": repr(sp.north),
-            "z_bottom": repr(sp.z_bottom), "cell": repr(sp.cell),
-            "nx": str(sp.nx), "ny": str(sp.ny), "nz": str(sp.nz),
-            "frame": GRID_FRAME, "frame_origin_map": json.dumps(self._origin.tolist()),
-            "field": "risk: posterior occupancy probability R (eq. 4)",
-            "layout": "slice = layer k (bottom first), row = northing (south first), column = easting",
-            "vertical_datum": "orthometric, metres AMSL",
-        })
+        self._writer.add_metadata(
+            METADATA_NAME,
+            {
+                "crs": sp.crs,
+                "west": repr(sp.west),
+                "north": repr(sp.north),
+                "z_bottom": repr(sp.z_bottom),
+                "cell": repr(sp.cell),
+                "nx": str(sp.nx),
+                "ny": str(sp.ny),
+                "nz": str(sp.nz),
+                "frame": GRID_FRAME,
+                "frame_origin_map": json.dumps(self._origin.tolist()),
+                "field": "risk: uint8 = round(255 R), R the posterior occupancy probability (eq. 4)",
+                "layout": "slice = layer k (bottom first), row = northing (south first), column = easting",
+                "vertical_datum": "orthometric, metres AMSL",
+            },
+        )
 
     def _write_static_tf(self, t: float) -> None:
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
         from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 
         o = self._origin
-        self._writer.write_message("/tf_static", FrameTransform(
-            timestamp=_timestamp(t), parent_frame_id=MAP_FRAME, child_frame_id=GRID_FRAME,
-            translation=Vector3(x=o[0], y=o[1], z=o[2]), rotation=_quat(np.eye(3))),
-            log_time=_ns(t), publish_time=_ns(t))
+        self._writer.write_message(
+            "/tf_static",
+            FrameTransform(
+                timestamp=_timestamp(t),
+                parent_frame_id=MAP_FRAME,
+                child_frame_id=GRID_FRAME,
+                translation=Vector3(x=o[0], y=o[1], z=o[2]),
+                rotation=_quat(np.eye(3)),
+            ),
+            log_time=_ns(t),
+            publish_time=_ns(t),
+        )
 
     def _write_pose(self, t: float, T: np.ndarray) -> None:
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -197,12 +239,24 @@ class RiskMapSink:
         q = _quat(T[:3, :3])
         ns = _ns(t)
         v = Vector3(x=p[0], y=p[1], z=p[2])
-        self._writer.write_message(POSE_TOPIC, PoseInFrame(
-            timestamp=_timestamp(t), frame_id=GRID_FRAME, pose=Pose(position=v, orientation=q)),
-            log_time=ns, publish_time=ns)
-        self._writer.write_message("/tf", FrameTransform(
-            timestamp=_timestamp(t), parent_frame_id=GRID_FRAME, child_frame_id=CAMERA_FRAME,
-            translation=v, rotation=q), log_time=ns, publish_time=ns)
+        self._writer.write_message(
+            POSE_TOPIC,
+            PoseInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME, pose=Pose(position=v, orientation=q)),
+            log_time=ns,
+            publish_time=ns,
+        )
+        self._writer.write_message(
+            "/tf",
+            FrameTransform(
+                timestamp=_timestamp(t),
+                parent_frame_id=GRID_FRAME,
+                child_frame_id=CAMERA_FRAME,
+                translation=v,
+                rotation=q,
+            ),
+            log_time=ns,
+            publish_time=ns,
+        )
 
     def _write_snapshot(self, t: float) -> None:
         from foxglove_schemas_protobuf.Pose_pb2 import Pose
@@ -211,20 +265,37 @@ class RiskMapSink:
         from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 
         ns = _ns(t)
-        self._writer.write_message(VOXEL_TOPIC, voxel_grid_message(t, self.map.probability(), self.spec),
-                                   log_time=ns, publish_time=ns)
+        self._writer.write_message(
+            VOXEL_TOPIC,
+            voxel_grid_message(t, self.map.probability(), self.spec),
+            log_time=ns,
+            publish_time=ns,
+        )
         ident = Quaternion(x=0, y=0, z=0, w=1)
-        poses = [Pose(position=Vector3(x=p[0], y=p[1], z=p[2]), orientation=ident)
-                 for p in (np.asarray(self.positions) - self._origin)]
-        self._writer.write_message(TRAJ_TOPIC, PosesInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME,
-                                                            poses=poses), log_time=ns, publish_time=ns)
+        track = np.asarray(self.positions) - self._origin
+        if len(track) > 1000:  # keep each message small on long flights: at most ~1000 poses
+            track = np.concatenate([track[:: -(-len(track) // 1000)], track[-1:]])
+        poses = [Pose(position=Vector3(x=p[0], y=p[1], z=p[2]), orientation=ident) for p in track]
+        self._writer.write_message(
+            TRAJ_TOPIC,
+            PosesInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME, poses=poses),
+            log_time=ns,
+            publish_time=ns,
+        )
         self.snapshots += 1
         self._t_last_snap = t
 
     # -- per frame -----------------------------------------------------------------------
 
-    def update(self, stamp: float, depth: np.ndarray, var: np.ndarray, K: np.ndarray,
-               T_map_cam: np.ndarray, pose_cov: np.ndarray | None = None) -> None:
+    def update(
+        self,
+        stamp: float,
+        depth: np.ndarray,
+        var: np.ndarray,
+        K: np.ndarray,
+        T_map_cam: np.ndarray,
+        pose_cov: np.ndarray | None = None,
+    ) -> None:
         """Fuse one depth map (see :meth:`uavnav.riskmap.RiskMap.update` for units/frames)."""
         if self._closed:
             raise RuntimeError("RiskMapSink is closed")
@@ -239,8 +310,9 @@ class RiskMapSink:
             if self._t_last is None:
                 self._write_static_tf(stamp)
             self._write_pose(stamp, T)
-            if (self.snapshot_every > 0 and
-                    (self._t_last_snap is None or stamp - self._t_last_snap >= self.snapshot_every)):
+            if self.snapshot_every > 0 and (
+                self._t_last_snap is None or stamp - self._t_last_snap >= self.snapshot_every
+            ):
                 self._write_snapshot(stamp)
         self._t_last = stamp
 
@@ -270,8 +342,15 @@ class RiskMapSink:
             risk = self.map.probability()
             write_riskmap(self.outdir / "riskmap.tif", risk, self.map.prior, self.ground, self.spec, tags)
             if self.png:
-                plot_riskmap(self.png, risk, self.map.prior, self.ground, self.spec,
-                             np.asarray(self.positions).reshape(-1, 3), self.map.observations)
+                plot_riskmap(
+                    self.png,
+                    risk,
+                    self.map.prior,
+                    self.ground,
+                    self.spec,
+                    np.asarray(self.positions).reshape(-1, 3),
+                    self.map.observations,
+                )
         except BaseException as exc:
             self._closed = True
             self._stack.__exit__(type(exc), exc, exc.__traceback__)
@@ -300,18 +379,23 @@ class RiskMapSink:
     def summary(self) -> dict:
         """Frames received/used, cells updated, occupied cells, snapshots, update time."""
         s = self.map.summary()
-        s.update(frames_used=self.frames_used, snapshots=self.snapshots,
-                 update_seconds=round(self.update_seconds, 3),
-                 update_ms_per_frame=round(1e3 * self.update_seconds / max(self.map.frames, 1), 2))
+        s.update(
+            frames_used=self.frames_used,
+            snapshots=self.snapshots,
+            update_seconds=round(self.update_seconds, 3),
+            update_ms_per_frame=round(1e3 * self.update_seconds / max(self.map.frames, 1), 2),
+        )
         return s
 
 
 def format_summary(s: dict) -> str:
     """One-paragraph human summary of :meth:`RiskMapSink.summary` for stderr."""
-    return (f"risk map: {s['frames_used']}/{s['frames']} frames used, {s['cell_updates']} cell updates, "
-            f"{s['cells_observed']} of {s['cells_total']} cells observed, "
-            f"{s['occupied_observed']} observed cells occupied (R > 0.8), {s['snapshots']} snapshots, "
-            f"map update {s['update_ms_per_frame']:.1f} ms/frame")
+    return (
+        f"risk map: {s['frames_used']}/{s['frames']} frames used, {s['cell_updates']} cell updates, "
+        f"{s['cells_observed']} of {s['cells_total']} cells observed, "
+        f"{s['occupied_observed']} observed cells occupied (R > 0.8), {s['snapshots']} snapshots, "
+        f"map update {s['update_ms_per_frame']:.1f} ms/frame"
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -328,9 +412,16 @@ def read_grid_metadata(path) -> GridSpec:
         for rec in reader.iter_metadata():
             if rec.name == METADATA_NAME:
                 m = rec.metadata
-                return GridSpec(crs=m["crs"], west=float(m["west"]), north=float(m["north"]),
-                                z_bottom=float(m["z_bottom"]), cell=float(m["cell"]),
-                                nx=int(m["nx"]), ny=int(m["ny"]), nz=int(m["nz"]))
+                return GridSpec(
+                    crs=m["crs"],
+                    west=float(m["west"]),
+                    north=float(m["north"]),
+                    z_bottom=float(m["z_bottom"]),
+                    cell=float(m["cell"]),
+                    nx=int(m["nx"]),
+                    ny=int(m["ny"]),
+                    nz=int(m["nz"]),
+                )
     raise InputError(f"{path} is not a uavnav riskmap.mcap (no '{METADATA_NAME}' metadata)")
 
 
@@ -356,16 +447,18 @@ def iter_snapshots(path) -> Iterator[Snapshot]:
         with open(path, "rb") as fh:
             reader = make_reader(fh, decoder_factories=[DecoderFactory()])
             for _schema, channel, _msg, pb in reader.iter_decoded_messages(
-                    topics=[VOXEL_TOPIC, POSE_TOPIC], log_time_order=True):
+                topics=[VOXEL_TOPIC, POSE_TOPIC], log_time_order=True
+            ):
                 if channel.topic == POSE_TOPIC:
                     p = pb.pose.position
                     position = np.array([p.x, p.y, p.z]) + origin
                     continue
                 if (pb.row_count, pb.column_count) != (spec.ny, spec.nx):
                     raise InputError(f"{path}: snapshot size does not match the grid metadata")
-                a = np.frombuffer(pb.data, dtype="<f4").reshape(spec.nz, spec.ny, spec.nx)
+                a = np.frombuffer(pb.data, dtype=np.uint8).reshape(spec.nz, spec.ny, spec.nx)
                 t = pb.timestamp.seconds + pb.timestamp.nanos * 1e-9
-                yield Snapshot(t=t, risk=a[:, ::-1, :].copy(), spec=spec, position=position.copy())
+                risk = a[:, ::-1, :].astype(np.float32) / np.float32(255.0)
+                yield Snapshot(t=t, risk=risk, spec=spec, position=position.copy())
     except (McapError, ValueError, OSError) as exc:
         raise InputError(f"cannot read {path}: {exc}") from exc
 
@@ -385,9 +478,16 @@ def _agl_slice(arr: np.ndarray, spec: GridSpec, ground: np.ndarray, h: float) ->
     return out
 
 
-def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, spec: GridSpec,
-                 trajectory: np.ndarray | None = None, observations: np.ndarray | None = None,
-                 heights=(3.0, 10.0, 20.0)) -> None:
+def plot_riskmap(
+    path,
+    risk: np.ndarray,
+    prior: np.ndarray,
+    ground: np.ndarray,
+    spec: GridSpec,
+    trajectory: np.ndarray | None = None,
+    observations: np.ndarray | None = None,
+    heights=(3.0, 10.0, 20.0),
+) -> None:
     """The ``--png`` figure: horizontal slices and a top-down max-projection, with the track.
 
     Slices follow the terrain (heights above ground) when the ground is known, else
@@ -405,16 +505,31 @@ def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, 
     panels = []
     if has_ground:
         for h in heights:
-            panels.append((f"{h:g} m above ground", _agl_slice(risk, spec, ground, h),
-                           None if observations is None else _agl_slice(observations, spec, ground, h)))
+            panels.append(
+                (
+                    f"{h:g} m above ground",
+                    _agl_slice(risk, spec, ground, h),
+                    None if observations is None else _agl_slice(observations, spec, ground, h),
+                )
+            )
     else:
         for k in np.linspace(0, spec.nz - 1, 3).round().astype(int):
-            panels.append((f"z = {zc[k]:.0f} m AMSL", risk[k].astype(float),
-                           None if observations is None else observations[k].astype(float)))
+            panels.append(
+                (
+                    f"z = {zc[k]:.0f} m AMSL",
+                    risk[k].astype(float),
+                    None if observations is None else observations[k].astype(float),
+                )
+            )
     if trajectory is not None and len(trajectory):
         kf = int(np.clip((np.median(trajectory[:, 2]) - spec.z_bottom) // spec.cell, 0, spec.nz - 1))
-        panels.append((f"flight level z = {zc[kf]:.0f} m AMSL", risk[kf].astype(float),
-                       None if observations is None else observations[kf].astype(float)))
+        panels.append(
+            (
+                f"flight level z = {zc[kf]:.0f} m AMSL",
+                risk[kf].astype(float),
+                None if observations is None else observations[kf].astype(float),
+            )
+        )
     # only cells entirely above the terrain (a cell cut by the surface carries the terrain prior)
     above = zc[:, None, None] - 0.5 * spec.cell >= (ground[None] if has_ground else -np.inf)
     mx = np.where(above, risk, np.nan)
@@ -440,18 +555,31 @@ def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, 
             xs = np.r_[xs, trajectory[:, 0]]
             ys = np.r_[ys, trajectory[:, 1]]
         m = 20.0
-        view = (max(xs.min() - m, spec.west), min(xs.max() + m, spec.east),
-                max(ys.min() - m, spec.south), min(ys.max() + m, spec.north))
+        view = (
+            max(xs.min() - m, spec.west),
+            min(xs.max() + m, spec.east),
+            max(ys.min() - m, spec.south),
+            min(ys.max() + m, spec.north),
+        )
     im = None
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
     for ax, (title, img, obs) in zip(axes.ravel(), panels, strict=False):
-        im = ax.imshow(img, extent=ext, origin="upper", cmap="RdYlGn_r", vmin=0, vmax=1,
-                       interpolation="nearest")
+        im = ax.imshow(
+            img, extent=ext, origin="upper", cmap="RdYlGn_r", vmin=0, vmax=1, interpolation="nearest"
+        )
         if obs is not None:
             unseen = np.where(np.nan_to_num(obs) > 0, np.nan, 1.0)
-            ax.imshow(unseen, extent=ext, origin="upper", cmap="Greys", vmin=0, vmax=2, alpha=0.55,
-                      interpolation="nearest")
+            ax.imshow(
+                unseen,
+                extent=ext,
+                origin="upper",
+                cmap="Greys",
+                vmin=0,
+                vmax=2,
+                alpha=0.55,
+                interpolation="nearest",
+            )
         if trajectory is not None and len(trajectory):
             ax.plot(trajectory[:, 0], trajectory[:, 1], "-", color="#2040ff", lw=1.2, label="flown")
             ax.plot(trajectory[0, 0], trajectory[0, 1], "o", color="#2040ff", ms=4)
@@ -464,7 +592,9 @@ def plot_riskmap(path, risk: np.ndarray, prior: np.ndarray, ground: np.ndarray, 
         ax.ticklabel_format(useOffset=False, style="plain")
     for row in axes:
         row[0].set_ylabel(f"northing (m), {spec.crs}", fontsize=8)
-    fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label="risk R (occupancy probability); grey = unseen")
+    fig.colorbar(
+        im, ax=axes.ravel().tolist(), shrink=0.8, label="risk R (occupancy probability); grey = unseen"
+    )
     fig.suptitle(f"risk map, {spec.cell:g} m cells, {spec.nx}x{spec.ny}x{spec.nz}", fontsize=10)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

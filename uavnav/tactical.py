@@ -1123,16 +1123,26 @@ def make_legs(spec: GridSpec, waypoints_xyz: np.ndarray, start_xyz=None) -> list
 
 @dataclass
 class LegPlan:
+    """One solved leg: its cells, optimal cost and solver figures (the big arrays only on request)."""
+
     leg: Leg
     cells: np.ndarray  # (n, 3) int (k, i, j)
-    solution: Solution
     cost: float
+    sweeps: int
+    updates: int
+    solve_time: float
+    converged: bool
+    solution: Solution | None = None
     fields: CostFields | None = None
 
 
 def plan_legs(ctx: PlanContext, legs: list[Leg], objective_for_leg, *, alpha: float = 1.0,
-              slip: float = 0.0, tol: float | None = None) -> list[LegPlan]:
+              slip: float = 0.0, tol: float | None = None, keep_solutions: bool = False,
+              keep_fields: bool = False) -> list[LegPlan]:
     """Solve every leg inside the map; ``objective_for_leg(leg) -> WeightedSum``.
+
+    ``keep_solutions`` / ``keep_fields`` keep each leg's cost-to-go field and cost fields
+    (several arrays of the grid's size per leg) in the returned plans.
 
     Raises
     ------
@@ -1155,7 +1165,10 @@ def plan_legs(ctx: PlanContext, legs: list[Leg], objective_for_leg, *, alpha: fl
             cells = sol.path_from(leg.start_cell)
         except NoPathError as exc:
             raise NoPathError(f"leg {leg.index}: {exc}") from None
-        plans.append(LegPlan(leg, cells, sol, float(sol.cost_to_go()[leg.start_cell]), fields))
+        plans.append(LegPlan(leg, cells, float(sol.cost_to_go()[leg.start_cell]), sol.sweeps, sol.updates,
+                             sol.solve_time, sol.converged, sol if keep_solutions else None,
+                             fields if keep_fields else None))
+        del sol
     return plans
 
 
