@@ -26,7 +26,7 @@ PLAN_GLOBAL_OPTS ?= --agl 25
 RISKMAP_OPTS     ?=
 PLAN_LOCAL_OPTS  ?= --agl 25
 
-.PHONY: pipeline test lint bench samples clean venv
+.PHONY: pipeline test lint bench samples clean venv print-%
 .DELETE_ON_ERROR:
 
 venv: $(STAMP)
@@ -72,3 +72,7 @@ samples: $(STAMP)
 
 clean:
 	rm -rf $(OUT)
+
+# `make print-START` etc.: show a variable (used by the tests to read the sample mission).
+print-%:
+	@echo $($*)
