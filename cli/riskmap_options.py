@@ -55,7 +55,7 @@ class RiskMapOptions:
     p_clamp: tuple[float, float] = (0.02, 0.98)
     r_clamp: tuple[float, float] = (0.1192, 0.971)
     max_range: float = 150.0
-    sigma_max: float = 4.0
+    sigma_max: float | None = None
     z_margin: float = 20.0
     snapshot_every: float = 1.0
     footprint: bool = True
@@ -134,9 +134,9 @@ _OPTIONS = [
     click.option(
         "--sigma-max",
         type=click.FloatRange(min=0, min_open=True),
-        default=RiskMapOptions.sigma_max,
-        show_default=True,
-        help="Skip depth pixels whose standard deviation exceeds this (m).",
+        default=None,
+        help="Skip depth pixels whose standard deviation exceeds this (m). Default: 4 with the DEM prior, "
+        "2 with a flat --prior (beyond, a vague depth votes 'free' even on the surface).",
     ),
     click.option(
         "--z-margin",
@@ -280,6 +280,9 @@ def make_riskmap_sink(
     else:
         prior = options.prior
         prior_desc = f"flat R0 = {options.prior:g} (no DEM)"
+    sigma_max = options.sigma_max
+    if sigma_max is None:
+        sigma_max = 4.0 if dem_path is not None else 2.0
     rm = RiskMap(
         spec,
         prior,
@@ -287,7 +290,7 @@ def make_riskmap_sink(
         p_clamp=options.p_clamp,
         r_clamp=options.r_clamp,
         max_range=options.max_range,
-        sigma_max=options.sigma_max,
+        sigma_max=sigma_max,
         footprint=options.footprint,
     )
     tags = {"UAVNAV_PRIOR_MODEL": prior_desc, "UAVNAV_CELL_SIZE_M": f"{spec.cell:g}"}

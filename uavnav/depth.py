@@ -468,18 +468,17 @@ class DepthEstimator:
             buf = np.where(holes, dil, buf)
         holes &= buf >= 0
         have = buf >= 0
-        s = np.mod(buf[have], 2.0**21).astype(np.int64)
+        src_all = np.where(have, np.mod(buf, 2.0**21), 0).astype(np.intp)
         pq = self.params
-        rho_p = np.full((H, W), np.nan, np.float32)
-        p_p = np.full((H, W), np.nan, np.float32)
-        a_p = np.zeros((H, W), np.float32)
-        b_p = np.zeros((H, W), np.float32)
-        r1 = rho1.ravel()[s]
-        rho_p[have] = r1
-        p_p[have] = (jac.ravel()[s] ** 2 * p.ravel()[s] * (1.0 + pq["process_var"])
-                     + (pq["process_noise"] * r1) ** 2)
-        a_p[have] = a.ravel()[s]
-        b_p[have] = b.ravel()[s]
+        # one gather of the stacked source state (faster than masked scatters)
+        g = np.stack([rho1.astype(np.float32), jac.astype(np.float32), p, a, b], axis=-1)
+        g = g.reshape(-1, 5)[src_all.ravel()].reshape(H, W, 5)
+        r1 = g[..., 0]
+        rho_p = np.where(have, r1, np.float32(np.nan))
+        p_p = np.where(have, g[..., 1] ** 2 * g[..., 2] * np.float32(1.0 + pq["process_var"])
+                       + (np.float32(pq["process_noise"]) * r1) ** 2, np.float32(np.nan))
+        a_p = np.where(have, g[..., 3], np.float32(0))
+        b_p = np.where(have, g[..., 4], np.float32(0))
         return self._refine_prediction(R, T, rho_p, p_p, a_p, b_p, holes)
 
     def _refine_prediction(self, R, T, rho_p, p_p, a_p, b_p, holes):

@@ -27,6 +27,13 @@ y down, z forward) or from ``camera_extrinsic``. Each :class:`Frame` carries
 ``T_enu_cam = T_enu_base(t) @ T_base_cam`` with ``T_enu_base(t)`` interpolated at the
 image stamp (positions linearly, orientations by slerp).
 
+Odometry conditioning (optional, used by ``build-riskmap``): :meth:`FlightLog.fuse_twist`
+runs a complementary filter of the logged pose with the logged twist (attitude) and dead
+reckons the translation with the twist (``Frame.T_motion_cam``), because depth needs the
+frame-to-frame motion, whose error is then the twist's (a few mm, a few 0.1 mrad per
+frame) instead of the pose's white noise and heading-error crab.
+:meth:`FlightLog.odometry_noise` estimates the odometry's white noise from the data.
+
 Robustness: every file is read with a non-seeking stream reader (``mcap.StreamReader``),
 so logs without a summary or index, and truncated logs, are read up to the last complete
 record (the library's seeking reader returns nothing for a truncated file). The break is
@@ -113,19 +120,19 @@ class CameraModel:
 class Frame:
     """One camera image with its pose.
 
-    stamp : s; image : (H, W) uint8 (or float32 0..255 for 16-bit sources), undistorted;
+    index : running number of the frame (0 first); stamp : s; image : (H, W) uint8 (or float32 0..255 for 16-bit sources), undistorted;
     T_enu_cam : (4, 4) camera optical frame -> ENU (m); pose_cov : (6, 6) odometry pose
     covariance [x, y, z, roll, pitch, yaw] (m^2, rad^2) or None when the log has none;
     T_motion_cam : (4, 4) camera pose in a locally consistent dead-reckoning frame (use
     for frame-to-frame motion only; equals T_enu_cam without twist fusion).
     """
 
-    index: int
     stamp: float
     image: np.ndarray
     T_enu_cam: np.ndarray
     pose_cov: np.ndarray | None
-    frame_id: str
+    index: int = 0
+    frame_id: str = "camera_optical"
     T_motion_cam: np.ndarray | None = None
 
 
@@ -1013,7 +1020,7 @@ class FlightLog:
             last = stamp
             if maps is not None:
                 img = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR)
-            fr = Frame(n_out, stamp, img, T[0] @ cam.T_base_cam, None if cov is None else cov[0],
+            fr = Frame(stamp, img, T[0] @ cam.T_base_cam, None if cov is None else cov[0], n_out,
                        fid or cam.frame_id, self.motion_pose_at([stamp])[0] @ cam.T_base_cam)
             n_out += 1
             return fr

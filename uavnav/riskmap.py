@@ -12,7 +12,23 @@ centre of the camera frustum's sub-block is projected into the depth image and i
 distance along the optical axis is compared with the measured depth at its projection,
 ``s = z_cell - d(u, v)``. ``s << 0``: the camera saw through the cell (free);
 ``s`` a little above 0: the cell holds the visible surface (occupied);
-``s >> 0``: hidden behind it (p -> R_0, no change).
+``s >> 0``: hidden behind it (p -> R_0, no change). σ² of ``s`` = depth variance at
+the pixel + camera position error along the ray + the cell's extent (c²/12).
+
+By default (``footprint=True``) the comparison is made at 5 points of the cell's image
+footprint widened by the lateral pose uncertainty (the unscented points of the
+projection's distribution) and the 5 values of (5) are averaged: (5) marginalised over
+where the cell really projects. This keeps a misregistered depth edge from casting
+full-strength "free" votes on obstacle cells (+3 to +4 points of detection on the
+simulated flights, about 3x the cost); ``footprint=False`` is the paper's centre pixel.
+The kernel is compiled with numba (the per-cell work does not vectorise well in numpy:
+a numpy twin of the centre method, ``engine="numpy"``, is kept as a reference).
+
+Skipping large σ matters: the expected evidence that (5) gives a cell truly holding the
+surface (measured s ~ N(+1 m, σ²)) turns negative when σ grows too large — for ξ = 3 m
+near σ = 4.5 m at R_0 = 0.3 and σ = 2.2 m at R_0 = 0.5 — so ``sigma_max`` (4 m by
+default, suited to the DEM prior whose R_0 is 0.05-0.4 in the air) should be about
+2 m with a flat prior of 0.5.
 
 Engineering additions the paper leaves out (REFERENCE §3): p is clamped to
 ``[p_min, p_max]`` so one frame cannot make a cell certain, the map's log-odds are
@@ -338,8 +354,9 @@ def _update_kernel(
                     if s > 0.0 and s * s > 36.0 * q2:
                         p = r0  # hidden deep behind the surface
                         n_hidden += 1
-                    elif s < 0.0 and s * s > 64.0 * q2:
-                        p = 0.0  # far in front of it
+                    elif s < 0.0 and (s * s > 64.0 * q2 or s * s * xi2 > 36.0 * s2 * q2):
+                        # far in front of it: both Φ arguments of (5) below -6, p < 1e-9
+                        p = 0.0
                     else:
                         p = _sensor_model_scalar(s, math.sqrt(s2), xi, r0)
                     psum += wq * p
@@ -794,6 +811,8 @@ class RiskMap:
         if K.shape != (3, 3) or T.shape != (4, 4):
             raise InputError("K must be 3x3 and T_map_cam 4x4")
         self.frames += 1
+        if not (np.all(np.isfinite(T)) and np.all(np.isfinite(K))):
+            return UpdateStats(None, 0, 0, 0)  # no pose for this frame: nothing to fuse
 
         finite = np.isfinite(depth) & (depth > 0)
         far = self.max_range
