@@ -17,6 +17,7 @@ import numpy as np
 from uavnav.errors import InputError
 
 from .options import echo, handle_errors, progress
+from .riskmap_options import make_riskmap_sink, riskmap_options
 
 
 def _parse_pair(text: str | None, name: str):
@@ -111,13 +112,17 @@ def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, flo
     return (max(pos * g_pos, 0.002), max(att * g_att, 1e-4)), note
 
 
-def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, **options) -> list:
-    """Additional per-frame sinks (part 2's risk-map sink is wired in here by the integrator).
+def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, riskmap_opts=None,
+                **_) -> list:
+    """Sinks besides depth.mcap: the risk map (part 2), built from the risk-map options.
 
     Each sink has ``update(stamp, depth, var, K, T_map_cam, pose_cov)``, ``close()`` and
     ``abort()`` and is a context manager.
     """
-    return []
+    if riskmap_opts is None:
+        return []
+    return [make_riskmap_sink(riskmap_opts, route=route, dem_path=dem, trajectory=trajectory_map,
+                              crs=crs, outdir=outdir, png=png)]
 
 
 @click.command("build-riskmap")
@@ -159,6 +164,7 @@ def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, **o
                    "rad) used in the depth variance. Default: estimated from the odometry.")
 @click.option("--depth-min", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
               help="Nearest depth searched (m).")
+@riskmap_options
 @handle_errors
 def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_topic, fix_topic,
                   imu_topic, intrinsics, camera_extrinsic, geoid_offset, dem, route_path, png,
@@ -263,5 +269,9 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
              f"{100 * float(np.median(covered)):.0f}% median; motion sigma {ms[0]:.3g} m, {ms[1]:.2g} rad")
         echo(f"wrote {outdir / 'depth.mcap'}" + (f" and {depth_png}" if depth_png else ""))
         for s in summaries[1:]:
-            if isinstance(s, dict) and "format" not in s:
+            if isinstance(s, dict) and "cells_observed" in s:
+                from uavnav.riskmap_io import format_summary
+
+                echo(format_summary(s))
+            elif isinstance(s, dict) and "format" not in s:
                 echo("; ".join(f"{k}={v}" for k, v in s.items()))

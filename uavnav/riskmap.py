@@ -554,6 +554,8 @@ def intersect_bounds(a: Bounds, b: Bounds) -> Bounds:
 def altitude_span(ground, flight_z, margin: float = 20.0, reach: float = 150.0) -> tuple[float, float]:
     """Altitude axis (z_min, z_max) in m AMSL: from the terrain to the flight height + margin.
 
+    Terrain higher than the top (a ridge beside the corridor) simply fills its columns.
+
     The bottom is the lowest terrain in the box, but not lower than the lowest flight
     altitude minus the camera's reach (the camera cannot see deeper), minus one margin
     of safety below the terrain so cells under the surface are in the grid. Without
@@ -568,14 +570,13 @@ def altitude_span(ground, flight_z, margin: float = 20.0, reach: float = 150.0) 
     deepest = float(fz.min() - reach)
     if np.isfinite(g).any():
         bottom = max(float(np.nanmin(g)), deepest) - min(margin, 10.0)
-        top = max(top, float(np.nanmax(g)) + margin) if np.nanmax(g) > fz.max() else top
     else:
         bottom = deepest
     return bottom, top
 
 
 def make_grid(
-    crs: str, bounds: Bounds, z_span: tuple[float, float], cell: float, max_cells: float = 60e6
+    crs: str, bounds: Bounds, z_span: tuple[float, float], cell: float, max_cells: float = 40e6
 ) -> GridSpec:
     """A :class:`GridSpec` covering ``bounds`` × ``z_span`` with cubic ``cell`` m cells.
 
