@@ -41,16 +41,17 @@ def simulate(name: str, *extra: str) -> Path:
 
 
 def open_pipeline(log_path, smoothing: float = 2.0):
-    """Open a log the way the CLI does (smoothed odometry, estimated motion noise)."""
-    from uavnav.cli.build_riskmap import prepare_odometry
+    """Open a log through the CLI's own code path (:mod:`uavnav.vision`).
 
+    Odometry fused with its twist, estimated motion noise, the CLI's DepthEstimator
+    parameters. Returns (log, DepthPipeline, motion sigma (m, rad)).
+    """
     from uavnav.mcaplog import open_log
+    from uavnav.vision import DepthPipeline, prepare_vision
 
     log = open_log(log_path)
-    stamps, _ = log.trajectory()
-    n = log.count_images()
-    ms, _note = prepare_odometry(log, smoothing, (stamps[-1] - stamps[0]) / max(n - 1, 1))
-    return log, ms
+    setup = prepare_vision(log, geoid_offset=0.0, odom_smoothing=smoothing)
+    return log, DepthPipeline(log, setup), setup.motion_sigma
 
 
 def truth_index(truth, stamp):
@@ -100,13 +101,11 @@ def triangulate_flow(flow, K, T_w0, T_w1):
 
 
 def bench_accuracy(name, flight_dir, max_frames=None, every=5):
-    from uavnav.depth import DepthEstimator
     from uavnav.truth import Truth
 
     truth = Truth.load(flight_dir / "flight.truth.npz")
-    log, ms = open_pipeline(flight_dir / "flight.mcap")
+    log, pipe, ms = open_pipeline(flight_dir / "flight.mcap")
     cam = log.camera
-    est = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=ms)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     prev = None
     rows = []
@@ -115,8 +114,8 @@ def bench_accuracy(name, flight_dir, max_frames=None, every=5):
           f"motion sigma {ms[0]:.4f} m / {ms[1]:.5f} rad")
     print(f"{'frame':>5} {'finite':>7} {'cover10':>8} {'med_all':>8} {'med_conf':>9} {'cal2':>6} "
           f"{'cal1':>6} {'cal2_c':>7} | {'DIS_med_all':>11} {'DIS_med_conf':>12}")
-    for fr in log.frames(max_frames=max_frames):
-        res = est.update(fr.image, fr.T_motion_cam)
+    for fr in pipe.frames(max_frames=max_frames):
+        res = fr.result
         i = truth_index(truth, fr.stamp)
         if i is None:
             continue
@@ -161,12 +160,12 @@ def bench_accuracy(name, flight_dir, max_frames=None, every=5):
 
 
 def bench_speed(name, flight_dir, max_frames=40):
-    from uavnav.depth import DepthEstimator
-
-    log, ms = open_pipeline(flight_dir / "flight.mcap")
+    log, pipe, _ms = open_pipeline(flight_dir / "flight.mcap")
     cam = log.camera
-    frames = [(f.image, f.T_motion_cam) for f in log.frames(max_frames=max_frames)]
-    est = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=ms)
+    # decoded beforehand so that only the depth stage is timed; same estimator as the CLI's
+    frames = [(f.image, f.T_motion_cam if f.T_motion_cam is not None else f.T_enu_cam)
+              for f in log.frames(max_frames=max_frames)]
+    est = pipe.estimator
     t0, c0 = time.perf_counter(), time.process_time()
     for img, T in frames:
         est.update(img, T)

@@ -28,10 +28,13 @@ Depth inputs (``--depth``):
   σ_ρ d², 0.16 m at 20 m, 1 m at 50 m), spatially correlated over ~3 px, 2 % outliers
   (uniform inverse depth, same reported variance), 10 % of pixels without depth (blobs),
   no depth on the sky; reported variance = (σ_ρ d̂²)²;
-* ``estimated`` — part 1's :class:`uavnav.depth.DepthEstimator` on the logged images.
+* ``estimated`` — part 1's depth on the logged images through the same library code path
+  as ``uavnav build-riskmap`` (:mod:`uavnav.vision`: twist-fused odometry, dead-reckoned
+  frame-to-frame motion, estimated motion sigma).
 
-Poses (``--pose``): ``odom`` (default) — the map update uses the pose the pipeline would
-use (the log's odometry, mapped to the CRS) and its covariance; ``true`` — the true pose.
+Poses (``--pose``): ``odom`` (default) — the map update uses the pose the pipeline uses
+(the log's odometry conditioned as in ``build-riskmap``, mapped to the CRS) and its
+covariance; ``true`` — the true pose.
 
 Run:  .venv/bin/python benchmarks/bench_riskmap.py samples/flight.mcap [more.mcap ...]
 """
@@ -90,21 +93,26 @@ def noisy_depth(
 
 
 class EstimatedDepth:
-    """Part 1's estimator on the logged images (frames in the log's order)."""
+    """Part 1's depth on the logged images, through the CLI's own code path.
 
-    def __init__(self, log_path: Path, n: int):
-        from uavnav.depth import DepthEstimator
+    :func:`uavnav.vision.prepare_vision` + :class:`uavnav.vision.DepthPipeline` (odometry
+    fused with its twist, the dead-reckoned frame-to-frame motion, the estimated motion
+    sigma), exactly as ``uavnav build-riskmap`` runs them; frames in the log's order.
+    """
+
+    def __init__(self, log_path: Path, n: int, truth: Truth, odom_smoothing: float = 2.0):
         from uavnav.mcaplog import open_log
+        from uavnav.vision import DepthPipeline, prepare_vision
 
         self._log = open_log(log_path)
-        cam = self._log.camera
-        self._est = DepthEstimator(cam.K, cam.width, cam.height)
-        self._frames = self._log.frames(max_frames=n)
+        self.setup = prepare_vision(self._log, crs=truth.crs, geoid_offset=truth.geoid_offset,
+                                    odom_smoothing=odom_smoothing)
+        self.pipeline = DepthPipeline(self._log, self.setup)
+        self._frames = self.pipeline.frames(max_frames=n)
 
     def next(self):
-        fr = next(self._frames)
-        res = self._est.update(fr.image, fr.T_enu_cam, fr.pose_cov)
-        return fr.stamp, res.depth, res.var
+        """The next :class:`uavnav.vision.DepthFrame` (depth, var, T_map_cam, pose_cov...)."""
+        return next(self._frames)
 
 
 # ---------------------------------------------------------------------------------------
@@ -202,23 +210,19 @@ class OctoMapBaseline:
 # ---------------------------------------------------------------------------------------
 
 
-def odom_poses(log_path: Path, truth: Truth):
-    """T_map_cam and pose covariance from the log's odometry at the image stamps."""
+def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0):
+    """T_map_cam and pose covariance at the image stamps, as ``build-riskmap`` hands them to the map.
+
+    The log's odometry conditioned like the CLI does (:func:`uavnav.vision.prepare_vision`:
+    pose fused with its twist) and mapped to the truth's CRS.
+    """
     from uavnav.mcaplog import open_log
+    from uavnav.vision import camera_poses_map, prepare_vision
 
     with open_log(log_path) as log:
-        T_enu_base, cov, ok = log.pose_at(truth.stamps)
-        frame = log.map_frame(truth.crs, truth.geoid_offset)
-        T_base_cam = log.camera.T_base_cam
-    T = np.full_like(T_enu_base, np.nan)
-    idx = np.flatnonzero(ok)
-    Te = T_enu_base[idx] @ T_base_cam
-    pos = frame.enu_to_map(Te[:, :3, 3])  # (N, 3): geo.enu_to_map needs a 2D array
-    for m, n in enumerate(idx):
-        Tm = np.eye(4)
-        Tm[:3, :3] = frame.rotation_enu_to_map(Te[m, :3, 3]) @ Te[m, :3, :3]
-        Tm[:3, 3] = pos[m]
-        T[n] = Tm
+        setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,
+                               odom_smoothing=odom_smoothing)
+        T, cov, _ok = camera_poses_map(log, setup.frame, truth.stamps)
     return T, cov
 
 
@@ -229,7 +233,7 @@ def run_flight(log_path: Path, args) -> dict:
     K, w, h = truth.K, truth.width, truth.height
     T_true = truth.T_map_cam[:n]
     if args.pose == "odom":
-        T_use, cov = odom_poses(log_path, truth)
+        T_use, cov = odom_poses(log_path, truth, args.odom_smoothing)
         T_use = T_use[:n]
         cov = None if cov is None else cov[:n]
     else:
@@ -272,7 +276,7 @@ def run_flight(log_path: Path, args) -> dict:
     in_frustum = np.zeros(np.prod(spec.shape), bool)
     min_s = np.full(np.prod(spec.shape), np.inf, np.float32)  # least depth behind the true surface
     rng = np.random.default_rng(args.seed)
-    est = EstimatedDepth(log_path, n) if args.depth == "estimated" else None
+    est = EstimatedDepth(log_path, n, truth, args.odom_smoothing) if args.depth == "estimated" else None
     t_update, c_update = [], []
     diag = np.sqrt(3) / 2 * spec.cell
     cache = None
@@ -289,9 +293,14 @@ def run_flight(log_path: Path, args) -> dict:
     for i in range(n):
         d_true = truth.depth(i) if cache is None else np.asarray(cache[i])
         if est is not None:
-            stamp, depth, var = est.next()
-            if abs(stamp - truth.stamps[i]) > 1e-6:
-                raise RuntimeError(f"frame {i}: log stamp {stamp} != truth stamp {truth.stamps[i]}")
+            df = est.next()
+            depth, var = df.depth, df.var
+            if abs(df.stamp - truth.stamps[i]) > 1e-6:
+                raise RuntimeError(f"frame {i}: log stamp {df.stamp} != truth stamp {truth.stamps[i]}")
+            if args.pose == "odom":  # the very pose and covariance the CLI's sinks receive
+                T_use[i] = df.T_map_cam
+                if cov is not None and df.pose_cov is not None:
+                    cov[i] = df.pose_cov
         else:
             depth, var = noisy_depth(d_true, rng, args.sigma_rho)
         # bookkeeping of what the camera truly saw (true pose, true depth)
@@ -423,6 +432,8 @@ def main(argv=None) -> int:
         help="score cells seen unoccluded within this distance (m along the optical axis)",
     )
     ap.add_argument("--sigma-rho", type=float, default=4e-4)
+    ap.add_argument("--odom-smoothing", type=float, default=2.0,
+                    help="as build-riskmap --odom-smoothing (s): pose/twist complementary filter")
     ap.add_argument("--p-min", type=float, default=0.02, help="lower clamp of the sensor model p")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-octomap", dest="octomap", action="store_false")

@@ -1,8 +1,8 @@
 """``uavnav build-riskmap``: flight log -> per-pixel depth with variance (-> risk map).
 
-Part 1 (this module): read the log, estimate depth and its variance per image and hand
-each frame to a list of sinks (``depth.mcap`` writer; the risk-map sink of part 2 is
-added by :func:`extra_sinks`).
+A thin click layer over :mod:`uavnav.vision` (the set-up and the per-frame loop: read
+the log, estimate depth and its variance per image, hand each frame to a list of sinks):
+the ``depth.mcap`` writer and the risk-map sink of part 2 (:func:`extra_sinks`).
 """
 
 from __future__ import annotations
@@ -15,101 +15,17 @@ import click
 import numpy as np
 
 from uavnav.errors import InputError
+from uavnav.vision import parse_motion_sigma
 
 from .options import echo, handle_errors, progress
 from .riskmap_options import make_riskmap_sink, riskmap_options
 
 
 def _parse_pair(text: str | None, name: str):
-    if text is None:
-        return None
     try:
-        a, b = (float(v) for v in text.split(","))
-    except ValueError:
-        raise click.BadParameter(f"expected two numbers M,RAD, got {text!r}", param_hint=name) from None
-    if a < 0 or b < 0:
-        raise click.BadParameter("must be >= 0", param_hint=name)
-    return a, b
-
-
-def map_frame_for(log, dem: str | None, route_path: str | None, geoid_offset: float | None):
-    """(LocalFrame or None, crs string or None, route or None) of the output map frame."""
-    crs = None
-    route = None
-    if route_path is not None:
-        from uavnav.route import read_route
-
-        route = read_route(route_path)
-        crs = route.crs
-    if dem is not None:
-        import rasterio
-
-        from uavnav.geo import crs_to_string
-
-        try:
-            with rasterio.open(dem) as ds:
-                if ds.crs is None:
-                    raise InputError(f"{dem}: DEM has no CRS")
-                crs = crs_to_string(ds.crs)
-        except rasterio.errors.RasterioIOError as exc:
-            raise InputError(f"{dem}: cannot open DEM ({exc})") from None
-    frame = log.map_frame(crs, geoid_offset or 0.0)
-    if frame is None and crs is not None:
-        raise InputError("cannot express poses in the DEM/route CRS: the log has no odometry origin "
-                         "(GeoPointStamped) and no NavSatFix to anchor the odometry")
-    return frame, (frame.crs if frame is not None else None), route
-
-
-def enu_pose_to_map(frame, T_enu_cam: np.ndarray) -> np.ndarray:
-    """Camera pose ENU -> map frame (x, y in the CRS, z orthometric): T_map_cam (4, 4)."""
-    if frame is None:
-        return T_enu_cam
-    p = T_enu_cam[:3, 3]
-    T = np.eye(4)
-    T[:3, 3] = frame.enu_to_map(p.reshape(1, 3))[0]
-    T[:3, :3] = frame.rotation_enu_to_map(p) @ T_enu_cam[:3, :3]
-    return T
-
-
-def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, float], str]:
-    """Condition the odometry for depth; return the frame-to-frame motion error and a note.
-
-    With a twist in the odometry (nav_msgs/Odometry): complementary filter of pose and
-    twist over ``tau`` s (:meth:`FlightLog.fuse_twist`) for the attitude, dead reckoning
-    with the twist for the frame-to-frame translation (``Frame.T_motion_cam``); the
-    relative motion error over ``image_dt`` s is the integrated twist noise (translation:
-    s_v^2 dt image_dt) plus, for the rotation, the pull towards the noisy pose
-    ((alpha s_att)^2 image_dt / dt). Without twist: the
-    positions are smoothed (Savitzky-Golay over ``tau`` s) and the attitude is used as
-    logged; the error comes from the odometry's own high-frequency noise, estimated
-    from the data. Floors (2 mm, 0.1 mrad) stand for the slow drift.
-    """
-    from scipy.signal import savgol_coeffs
-
-    info = log.fuse_twist(tau) if tau > 0 else None
-    if info is not None and np.isfinite(info["lin"]) and np.isfinite(info["pos"]):
-        n = max(image_dt / info["dt"], 1.0)
-        # the depth stage uses the dead-reckoned translation (twist integral) and the fused
-        # attitude (twist integral pulled towards the pose)
-        st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt)
-        sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["att"]) ** 2 * n)
-        note = f"odometry pose fused with its twist (tau {tau:g} s)"
-        return (max(float(st), 0.002), max(float(sr), 1e-4)), note
-    nz = log.odometry_noise(max(tau, 1.0))
-    pos, att, rate = nz["pos"], nz["att"], nz["rate"]
-    if not np.isfinite(pos):
-        return (0.05, 0.003), "odometry used as logged (too short/irregular to assess its noise)"
-    g_att = np.sqrt(2.0)
-    g_pos = g_att
-    if tau > 0 and log.smooth_odometry(tau):
-        k = max(int(round(rate * image_dt)), 1)
-        c = savgol_coeffs(log._savgol(tau), 2)
-        pad = np.concatenate([c, np.zeros(k)])
-        g_pos = float(np.linalg.norm(pad - np.roll(pad, k)))
-        note = f"odometry positions smoothed over {tau:g} s (no twist in the log)"
-    else:
-        note = "odometry used as logged"
-    return (max(pos * g_pos, 0.002), max(att * g_att, 1e-4)), note
+        return parse_motion_sigma(text)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint=name) from None
 
 
 def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, riskmap_opts=None,
@@ -182,9 +98,9 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
     Map frame: the DEM's (or route's) CRS, z m AMSL; otherwise a local transverse Mercator
     centred on the odometry origin. Units: metres, seconds, radians.
     """
-    from uavnav.depth import DepthEstimator
     from uavnav.depth_io import DepthMcapSink, PanelRecorder
     from uavnav.mcaplog import open_log
+    from uavnav.vision import DepthPipeline, prepare_vision
 
     overrides = dict(image_topic=image_topic, camera_info_topic=camera_info_topic,
                      odom_topic=odom_topic, fix_topic=fix_topic, imu_topic=imu_topic,
@@ -203,59 +119,42 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
         for d in flog.damage:
             echo(f"warning: {d}")
         cam = flog.camera  # raises "no image topic found; the log holds: ..." clearly
-        stamps, pos_enu = flog.trajectory()
-        if geoid_offset is None:
-            echo("warning: --geoid-offset not given: assuming N = 0 m (map z = ellipsoidal height); "
-                 "NavSatFix altitudes are ellipsoidal, DEMs orthometric")
-        frame, crs, route = map_frame_for(flog, dem, route_path, geoid_offset)
-        if frame is None:
-            echo("warning: the log has no geodetic origin or GNSS fix: poses stay in the odometry "
-                 "ENU frame")
-        n_img = flog.count_images()
-        image_dt = (stamps[-1] - stamps[0]) / max(n_img - 1, 1) if n_img > 1 else 0.1
-        ms_auto, note = prepare_odometry(flog, odom_smoothing, image_dt)
-        echo(f"note: {note}")
-        ms = ms or ms_auto
-        traj_map = frame.enu_to_map(pos_enu) if frame is not None else pos_enu
-        est = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=ms, depth_min=depth_min)
+        setup = prepare_vision(flog, dem=dem, route_path=route_path, geoid_offset=geoid_offset,
+                               odom_smoothing=odom_smoothing, motion_sigma=ms)
+        for w in setup.warnings:
+            echo(f"warning: {w}")
+        for n in setup.notes:
+            echo(f"note: {n}")
+        ms = setup.motion_sigma
+        pipe = DepthPipeline(flog, setup, depth_min=depth_min)
+        est = pipe.estimator
         outdir = Path(outdir)
         outdir.mkdir(parents=True, exist_ok=True)
+        n_img = setup.n_images
         n_total = min(n_img, max_frames) if max_frames else n_img
-        meta = {"map_crs": crs or "odometry ENU (no geodetic origin)", "camera_frame": cam.frame_id,
-                "image_topic": flog.topics["image"], "odom_topic": flog.topics["odom"],
-                "motion_sigma_m_rad": f"{ms[0]:.4g},{ms[1]:.4g}",
-                "geoid_offset_m": f"{geoid_offset or 0.0:g}"}
-        more = extra_sinks(log=flog, frame=frame, crs=crs, route=route, dem=dem, outdir=outdir, png=png,
-                           trajectory_map=traj_map, **options)
+        more = extra_sinks(log=flog, frame=setup.frame, crs=setup.crs, route=setup.route, dem=dem,
+                           outdir=outdir, png=png, trajectory_map=setup.trajectory_map, **options)
         depth_png = png
         if png is not None and more:  # the risk-map figure takes --png; panels go beside it
             depth_png = str(Path(png).with_name(Path(png).stem + "_depth.png"))
         panels = PanelRecorder(depth_png, n_total) if depth_png else None
-        covered = []
         t0 = time.perf_counter()
-        t_sinks = 0.0
         with contextlib.ExitStack() as stack:
             sinks = [stack.enter_context(DepthMcapSink(outdir / "depth.mcap", frame_id=cam.frame_id,
-                                                       metadata=meta))]
+                                                       metadata=setup.metadata(flog)))]
             sinks += [stack.enter_context(s) for s in more]
             with progress(length=n_total, label="depth") as bar:
-                for fr in flog.frames(max_frames=max_frames):
-                    T_motion = fr.T_motion_cam if fr.T_motion_cam is not None else fr.T_enu_cam
-                    res = est.update(fr.image, T_motion, fr.pose_cov)
-                    T_map_cam = enu_pose_to_map(frame, fr.T_enu_cam)
-                    ts = time.perf_counter()
-                    for s in sinks:
-                        s.update(fr.stamp, res.depth, res.var, cam.K, T_map_cam, fr.pose_cov)
-                    t_sinks += time.perf_counter() - ts
-                    covered.append(float(np.isfinite(res.depth).mean()))
+                for df in pipe.frames(max_frames=max_frames, sinks=sinks):
                     if panels is not None:
-                        panels.offer(fr.stamp, fr.image, res.depth, res.var)
+                        panels.offer(df.stamp, df.image, df.depth, df.var)
                     bar.update(1)
+            covered = pipe.coverage
             if not covered:
                 raise InputError(f"{log}: no image could be paired with an odometry pose")
             summaries = [s.close() for s in sinks]
         if panels is not None:
             panels.write()
+        t_sinks = pipe.sink_seconds
         dt = time.perf_counter() - t0
         for w in flog.warnings:
             echo(f"warning: {w}")

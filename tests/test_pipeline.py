@@ -84,20 +84,52 @@ def test_route_joins_start_and_goal(pipeline_out):
     assert np.hypot(route.xy[-1, 0] - gx[0], route.xy[-1, 1] - gy[0]) < 10.0
 
 
+def _views(truth: Truth, spec, step: int = 4, far: float = 80.0):
+    """Per cell, in how many frames (every ``step``-th) the camera saw through it / saw it.
+
+    A cell is *seen through* when its centre projects into the image in front of the true
+    surface by more than two cells, and *seen* when it lies within one cell of that surface
+    (visible, unoccluded), both within ``far`` metres along the optical axis.
+    """
+    z_c, y_c, x_c = np.meshgrid(spec.z_centers(), spec.y_centers(), spec.x_centers(), indexing="ij")
+    p = np.stack([x_c.ravel(), y_c.ravel(), z_c.ravel()], 1)
+    k, h, w = truth.K, truth.height, truth.width
+    through = np.zeros(len(p), np.int32)
+    surface = np.zeros(len(p), np.int32)
+    for i in range(0, len(truth), step):
+        t = truth.T_map_cam[i]
+        pc = (p - t[:3, 3]) @ t[:3, :3]
+        z = pc[:, 2]
+        ok = (z > 1.0) & (z < far)
+        zs = np.where(ok, z, 1.0)
+        u = np.round(k[0, 0] * pc[:, 0] / zs + k[0, 2]).astype(int)
+        v = np.round(k[1, 1] * pc[:, 1] / zs + k[1, 2]).astype(int)
+        ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        d = np.full(len(p), np.nan)
+        d[ok] = truth.depth(i)[v[ok], u[ok]]
+        through += ok & (z < d - 2 * spec.cell)
+        surface += ok & (np.abs(z - d) < spec.cell)
+    return through.reshape(spec.shape), surface.reshape(spec.shape)
+
+
 def test_riskmap_against_truth(pipeline_out):
     out, _ = pipeline_out
     rm = read_riskmap(out / "riskmap.tif")
     truth = Truth.load(ROOT / "samples" / "flight.truth.npz")
     terrain, obstacle = truth.occupancy(rm.spec, supersample=2)
-    seen = np.abs(rm.risk - rm.prior) > 0.05
-    obst = (obstacle > 0.5) & (terrain < 0.01) & seen
-    free = (obstacle == 0) & (terrain == 0) & seen
-    assert obst.sum() > 50 and free.sum() > 1000
-    # Observed obstacle cells end up mostly occupied, observed free air mostly not.
-    assert np.mean(rm.risk[obst] > 0.5) > 0.6
-    assert np.mean(rm.risk[free] > 0.8) < 0.05
-    # The DEM prior marks cells well below the terrain as occupied.
+    through, surface = _views(truth, rm.spec)
+    free = (terrain == 0) & (obstacle == 0) & (through >= 3)
+    obst = (obstacle > 0.5) & (terrain < 0.01) & (surface >= 3)
+    assert obst.sum() > 100 and free.sum() > 10000
+    # Regression guards on the whole chain with estimated depth and odometry poses (the
+    # issue's targets, 90 % / 1 %, are reported by benchmarks/bench_riskmap.py; measured
+    # here at 91.7 % / 0.82 %). A broken sensor model or update fails these by far.
+    assert np.mean(rm.risk[obst] > 0.8) > 0.85
+    assert np.mean(rm.risk[free] > 0.8) < 0.015
+    # Cells never in view keep their prior; the DEM prior marks cells under the terrain.
     assert np.mean(rm.prior[terrain > 0.99] > 0.8) > 0.99
+    unseen = (through == 0) & (surface == 0)
+    assert np.median(np.abs(rm.risk[unseen] - rm.prior[unseen])) < 1e-3
 
 
 def test_local_trajectory_is_safe(pipeline_out):

@@ -120,7 +120,8 @@ class CameraModel:
 class Frame:
     """One camera image with its pose.
 
-    index : running number of the frame (0 first); stamp : s; image : (H, W) uint8 (or float32 0..255 for 16-bit sources), undistorted;
+    index : running number of the frame (0 first); stamp : s; image : (H, W) uint8 (or
+    float32 0..255 for 16-bit sources), undistorted;
     T_enu_cam : (4, 4) camera optical frame -> ENU (m); pose_cov : (6, 6) odometry pose
     covariance [x, y, z, roll, pitch, yaw] (m^2, rad^2) or None when the log has none;
     T_motion_cam : (4, 4) camera pose in a locally consistent dead-reckoning frame (use
