@@ -36,6 +36,11 @@ import numpy as np
 WEIGHTS = (1.0, 0.5, 0.5)
 
 
+def make_dem_str(path: str, n: int) -> dict:
+    make_dem(Path(path), n)
+    return {}
+
+
 def make_dem(path: Path, n: int, seed: int = 7, cell: float = 10.0) -> None:
     """Fractal (spectral synthesis, beta = 2.2) terrain of 0-1500 m, UTM 10N, tiled GeoTIFF."""
     import rasterio
@@ -276,7 +281,9 @@ def main() -> None:
         dem = work / f"synthetic_{n}.tif"
         if not dem.exists():
             t = time.perf_counter()
-            make_dem(dem, n)
+            # In a subprocess: Linux keeps ru_maxrss across fork+exec, so a large parent
+            # would inflate every contender's measured peak memory.
+            _sub("make_dem_str", str(dem), n)
             print(f"made {dem} ({n}x{n}, 10 m) in {time.perf_counter() - t:.1f} s")
         m = n // 20
         compare(str(dem), (m, m), (n - 1 - m, n - 1 - m), work, f"synthetic{n}", coarse_level=None)
