@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 from uavnav.depth import (
     DepthEstimator,
     direct_inverse_depth,
+    edge_variance,
     kalman_update,
     motion_field,
     motion_field_matrices,
@@ -114,6 +115,31 @@ def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
     # measurement variance is calibrated: |error| < 2 sigma for about 95 % of pixels
     cal = np.mean(np.abs(res.rho[ok] - 1 / Zt) < 2 * np.sqrt(res.var_rho[ok]))
     assert 0.85 < cal < 0.995
+
+
+def test_edge_variance_covers_a_depth_step_and_ignores_slopes_and_noise():
+    h, w, r = 40, 60, 4
+    rng = np.random.default_rng(3)
+    # a slanted plane: rho linear across the image, 10 % change over the window
+    v = np.arange(h, dtype=np.float32)[:, None]
+    slope = np.broadcast_to(0.05 * (1 + 0.0125 * v), (h, w)).astype(np.float32)
+    assert np.all(edge_variance(slope, r, 0.5, 0.2) == 0)
+    # random error alone does not look like an edge (noise gate on the pixel's own sigma)
+    sig = 0.004
+    noisy = (slope + sig * rng.standard_normal((h, w))).astype(np.float32)
+    assert np.mean(edge_variance(noisy, r, 0.5, 0.2, np.full((h, w), sig**2)) > 0) < 0.01
+    # a step 0.05 (20 m) | 0.02 (50 m) at column 30: within r px of it the whole jump is
+    # within 2 sigma (sigma = jump / 2), farther away nothing changes
+    step = np.where(np.arange(w)[None, :] < 30, 0.05, 0.02).astype(np.float32) * np.ones((h, 1), np.float32)
+    ev = edge_variance(step, r, 0.5, 0.2, np.full((h, w), 1e-8))
+    cols = np.arange(w)
+    near = (cols >= 30 - r) & (cols < 30 + r)
+    np.testing.assert_allclose(np.sqrt(ev[:, near]), 0.015, rtol=1e-4)
+    assert np.all(ev[:, ~near] == 0)
+    # NaN (no estimate) neither spreads nor creates an edge; radius 0 disables the term
+    step[:, :5] = np.nan
+    assert np.all(np.isfinite(edge_variance(step, r, 0.5, 0.2)))
+    assert np.all(edge_variance(step, 0, 0.5, 0.2) == 0)
 
 
 def test_kalman_variance_shrinks_as_predicted():

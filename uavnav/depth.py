@@ -23,7 +23,10 @@ optical flow modified to recover depth", Kalman-filtered over frames. Implemente
    the new measurement (:func:`kalman_update`).
 5. **Honest variance**: the image term is the weighted-least-squares sandwich variance,
    scaled up by the window's reduced chi-square (Birge ratio) where the fit is poor,
-   plus the relative-pose noise propagated through A(x) and B(x) (:func:`pose_variance`).
+   plus the relative-pose noise propagated through A(x) and B(x) (:func:`pose_variance`),
+   plus, in the reported variance, the occlusion-edge term (:func:`edge_variance`): near
+   a depth discontinuity the estimate mixes the two surfaces, a systematic error that
+   fusion does not reduce, so the pixel gets the neighbourhood's range of rho.
 6. **Outliers**: a REMODE-style inlier model (Vogiatzis & Hernandez 2011, Pizzoli et al.
    2014): each measurement is an inlier N(rho, p + s^2) with probability pi = a/(a+b) or
    an outlier uniform on [0, rho_max]; measurements more likely outliers are not fused,
@@ -163,6 +166,47 @@ def pose_variance(x, y, gx, gy, rho, sigma_t: float, sigma_r: float) -> np.ndarr
 
 
 # --------------------------------------------------------------------------- Kalman filter
+
+
+def edge_variance(rho: np.ndarray, radius: int, scale: float, min_jump: float,
+                  var: np.ndarray | None = None, noise_gate: float = 5.0) -> np.ndarray:
+    """Inverse-depth variance at occlusion edges, (scale * local range of rho)^2.
+
+    Near a depth discontinuity the windowed, coarse-to-fine estimate mixes the two
+    surfaces: the textured foreground bleeds several pixels onto the background as a
+    ramp (measured on the simulator: background pixels within 2 px of an edge carry
+    the foreground depth, 66 % of them more than 3 sigma off). The error is systematic,
+    the same in every frame, so fusing frames does not reduce it and the least-squares
+    variance does not see it. Such a pixel's depth is only known to lie within the range
+    of its neighbourhood: where the range of rho over the (2 radius + 1)^2 window exceeds
+    ``min_jump`` times its largest value (a depth jump of that fraction: a discontinuity,
+    not the trend of a slanted surface) plus ``noise_gate`` times the pixel's own sigma
+    (the range of the window's random errors alone, about +-2.5 sigma for 81 pixels),
+    ``scale`` 0.5 puts the whole range within 2 sigma.
+
+    Parameters
+    ----------
+    rho : (H, W) inverse depth (1/m), NaN where unknown (ignored in the window).
+    radius : int, pixels (0 disables the term). scale, min_jump, noise_gate : float.
+    var : (H, W) variance of rho (1/m^2), optional: the noise gate.
+
+    Returns
+    -------
+    (H, W) float32 variance (1/m^2).
+    """
+    if radius <= 0 or scale <= 0:
+        return np.zeros(rho.shape, np.float32)
+    fin = np.isfinite(rho)
+    kern = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    hi = cv2.dilate(np.where(fin, rho, -np.inf).astype(np.float32), kern)
+    lo = cv2.erode(np.where(fin, rho, np.inf).astype(np.float32), kern)
+    with np.errstate(invalid="ignore", over="ignore"):
+        spread = np.where(fin, hi - lo, 0.0).astype(np.float32)
+        gate = np.float32(min_jump) * hi
+        if var is not None:
+            gate = gate + np.float32(noise_gate) * np.sqrt(np.asarray(var, np.float32))
+        spread[~(spread > gate)] = 0.0
+    return (np.float32(scale) * spread) ** 2
 
 
 def kalman_update(rho_prior, p_prior, rho_meas, var_meas):
@@ -393,6 +437,9 @@ DEFAULTS = dict(
     gate=0.5,              # minimum inlier posterior to fuse a measurement
     min_inliers=2,         # measurements fused before a pixel is reported
     max_rel_sigma=0.5,     # report only where sigma_rho / rho < this
+    edge_radius=4,         # px (full resolution): neighbourhood of the occlusion-edge term
+    edge_scale=0.5,        # sigma_rho >= edge_scale * (max - min of rho in that neighbourhood)
+    edge_min_jump=0.2,     # ... where max - min exceeds this fraction of max (a discontinuity)
 )
 
 
@@ -628,8 +675,10 @@ class DepthEstimator:
             return self._empty()
         p = self.params
         rho, var, a, b = self._state
-        sig = np.sqrt(var)
-        ok = np.isfinite(rho) & (a >= p["min_inliers"]) & (rho > 0) & (sig < p["max_rel_sigma"] * rho)
+        ok = np.isfinite(rho) & (a >= p["min_inliers"]) & (rho > 0)
+        var = var + edge_variance(np.where(ok, rho, np.nan), p["edge_radius"], p["edge_scale"],
+                                  p["edge_min_jump"], var)
+        ok &= np.sqrt(var) < p["max_rel_sigma"] * rho
         rho_o = np.where(ok, rho, np.nan).astype(np.float32)
         var_o = np.where(ok, var, np.nan).astype(np.float32)
         with np.errstate(divide="ignore", invalid="ignore"):

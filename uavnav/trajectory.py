@@ -295,7 +295,10 @@ def time_parametrize(geometry: np.ndarray, curvature: np.ndarray, stop_points: n
     if tg[-1] <= 0:
         return np.zeros(1), g[:1].copy(), np.zeros(1)
     tu = np.arange(0.0, tg[-1], dt)
-    tu = np.append(tu, tg[-1]) if tg[-1] - tu[-1] > 1e-9 else tu
+    if tg[-1] - tu[-1] > 0.25 * dt or len(tu) == 1:
+        tu = np.append(tu, tg[-1])
+    else:  # a sliver of a step: move the last sample to the end (no near-duplicate stamp)
+        tu[-1] = tg[-1]
     # s(t) is monotone; interpolate geometry on (unique) time stamps
     uniq = np.concatenate([[True], np.diff(tg) > 0])
     su = np.interp(tu, tg[uniq], s[uniq])
