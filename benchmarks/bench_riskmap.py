@@ -3,7 +3,9 @@
 For each flight (``FLIGHT.mcap`` + ``FLIGHT.truth.npz``) the same depth maps are fused
 into
 
-* the uavnav risk map (:class:`uavnav.riskmap.RiskMap`: sensor model (5), law (4), DEM prior);
+* the uavnav risk map (:class:`uavnav.riskmap.RiskMap`: sensor model (5), law (4), DEM prior),
+  with the grid and prior ``uavnav build-riskmap`` builds (:func:`uavnav.riskgrid.build_riskmap`;
+  ``--route`` sizes it on the route's corridor, as the command's ``--route``);
 * OctoMap (``octomap-python``, ``OcTree.insertPointCloud``: ray casting, hit/miss 0.7/0.4,
   clamping 0.12/0.97) at the same cell size, its voxel lattice aligned with the grid,
 
@@ -36,7 +38,7 @@ Poses (``--pose``): ``odom`` (default) — the map update uses the pose the pipe
 (the log's odometry conditioned as in ``build-riskmap``, mapped to the CRS) and its
 covariance; ``true`` — the true pose.
 
-Run:  .venv/bin/python benchmarks/bench_riskmap.py samples/flight.mcap [more.mcap ...]
+Run:  .venv/bin/python benchmarks/bench_riskmap.py samples/flight.mcap [more.mcap ...] [--route route.geojson]
 """
 
 from __future__ import annotations
@@ -51,14 +53,8 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from uavnav.grid import GridSpec
-from uavnav.riskmap import (
-    RiskMap,
-    altitude_span,
-    extent_around_trajectory,
-    ground_from_dem,
-    make_grid,
-    prior_from_dem,
-)
+from uavnav.riskgrid import RiskMapConfig, build_riskmap
+from uavnav.riskmap import RiskMap
 from uavnav.truth import Truth
 
 THRESH = 0.8
@@ -226,6 +222,43 @@ def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0):
     return T, cov
 
 
+def cli_riskmap(log_path: Path, truth: Truth, args) -> RiskMap:
+    """The fresh risk map ``uavnav build-riskmap LOG --dem DEM [--route R]`` fuses into.
+
+    Built by the command's own :func:`uavnav.riskgrid.build_riskmap` from the same inputs:
+    the DEM beside the log (``dem.tif``: prior and terrain; without it, the flat prior),
+    the route if ``--route`` is given (corridor sizing), else the log's odometry
+    trajectory in the map frame (as :func:`uavnav.vision.prepare_vision` gives it) plus
+    ``--max-range``. So the scores are those of the grid and prior the command writes.
+    """
+    from uavnav.mcaplog import open_log
+    from uavnav.route import read_route
+    from uavnav.vision import prepare_vision
+
+    with open_log(log_path) as log:
+        setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,
+                               odom_smoothing=args.odom_smoothing)
+    route = None if args.route is None else read_route(args.route)
+    if route is not None and route.crs != setup.crs:
+        raise SystemExit(f"{args.route}: route CRS {route.crs} is not the truth's {setup.crs}")
+    dem = log_path.with_name("dem.tif")
+    config = RiskMapConfig(
+        cell=args.cell,
+        xi=args.xi,
+        max_range=args.max_range,
+        sigma_max=args.sigma_max,
+        footprint=bool(args.footprint),
+        p_clamp=(args.p_min, 0.98),
+    )
+    return build_riskmap(
+        config,
+        route=route,
+        dem_path=dem if dem.exists() else None,
+        trajectory=setup.trajectory_map,
+        crs=setup.crs,
+    ).map
+
+
 def run_flight(log_path: Path, args) -> dict:
     truth_path = log_path.with_name(log_path.name.replace(".mcap", ".truth.npz"))
     truth = Truth.load(truth_path)
@@ -240,27 +273,8 @@ def run_flight(log_path: Path, args) -> dict:
         T_use, cov = T_true, None
     good = np.all(np.isfinite(T_use.reshape(n, -1)), axis=1)
 
-    # grid around the flown trajectory plus the useful range, DEM prior
-    bounds = extent_around_trajectory(T_true[:, :3, 3], args.max_range)
-    dem = log_path.with_name("dem.tif")
-    spec2 = make_grid(truth.crs, bounds, (0.0, args.cell), args.cell)
-    if dem.exists():
-        ground = ground_from_dem(spec2, dem)
-    else:
-        xx, yy = np.meshgrid(spec2.x_centers(), spec2.y_centers())
-        ground = truth.ground(xx, yy).astype(np.float32)
-    zspan = altitude_span(ground, T_true[:, 2, 3], margin=20.0, reach=args.max_range)
-    spec = make_grid(truth.crs, bounds, zspan, args.cell)
-    prior = prior_from_dem(spec, ground)
-    rm = RiskMap(
-        spec,
-        prior,
-        xi=args.xi,
-        max_range=args.max_range,
-        sigma_max=args.sigma_max,
-        footprint=bool(args.footprint),
-        p_clamp=(args.p_min, 0.98),
-    )
+    rm = cli_riskmap(log_path, truth, args)
+    spec = rm.spec
     t0 = time.perf_counter()
     terr, obst = truth.occupancy(spec)
     t_occ = time.perf_counter() - t0
@@ -328,7 +342,7 @@ def run_flight(log_path: Path, args) -> dict:
         if octo is not None:
             sig = np.sqrt(var)
             usable = (
-                (depth > 0) & np.isfinite(depth) & (sig <= args.sigma_max) & (sig <= 0.15 * depth + spec.cell)
+                (depth > 0) & np.isfinite(depth) & (sig <= rm.sigma_max) & (sig <= 0.15 * depth + spec.cell)
             )
             octo.insert(depth, usable, K, T_use[i])
         if (i + 1) % 50 == 0:
@@ -418,13 +432,16 @@ def run_flight(log_path: Path, args) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("logs", nargs="*", type=Path, default=[Path("samples/flight.mcap")])
-    ap.add_argument("--depth", choices=["noisy", "estimated"], default="noisy")
+    ap.add_argument("--depth", choices=["noisy", "estimated"], default="estimated")
     ap.add_argument("--pose", choices=["odom", "true"], default="odom")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--cell", type=float, default=2.0)
     ap.add_argument("--xi", type=float, default=3.0)
     ap.add_argument("--max-range", type=float, default=150.0)
-    ap.add_argument("--sigma-max", type=float, default=4.0)
+    ap.add_argument("--sigma-max", type=float, default=None,
+                    help="as build-riskmap --sigma-max (m); default 4 with the DEM prior, 2 without")
+    ap.add_argument("--route", default=None,
+                    help="route.geojson: size the grid on its corridor, as build-riskmap --route")
     ap.add_argument(
         "--score-range",
         type=float,

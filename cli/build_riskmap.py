@@ -15,10 +15,11 @@ import click
 import numpy as np
 
 from uavnav.errors import InputError
+from uavnav.riskgrid import build_riskmap_sink
 from uavnav.vision import parse_motion_sigma
 
 from .options import echo, handle_errors, progress
-from .riskmap_options import make_riskmap_sink, riskmap_options
+from .riskmap_options import riskmap_options
 
 
 def _parse_pair(text: str | None, name: str):
@@ -37,8 +38,8 @@ def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, ris
     """
     if riskmap_opts is None:
         return []
-    return [make_riskmap_sink(riskmap_opts, route=route, dem_path=dem, trajectory=trajectory_map,
-                              crs=crs, outdir=outdir, png=png)]
+    return [build_riskmap_sink(riskmap_opts, route=route, dem_path=dem, trajectory=trajectory_map,
+                               crs=crs, outdir=outdir, png=png)]
 
 
 @click.command("build-riskmap")

@@ -9,10 +9,11 @@ import rasterio
 from affine import Affine
 from click.testing import CliRunner
 from test_riskmap import H_TEST, K_TEST, W_TEST, look_at, render_depth
-from uavnav.cli.riskmap_options import RiskMapOptions, make_riskmap_sink, riskmap_options
+from uavnav.cli.riskmap_options import riskmap_options
 
 from uavnav.errors import InputError
 from uavnav.grid import GridSpec, read_riskmap
+from uavnav.riskgrid import ConfigError, RiskMapConfig, build_riskmap_sink
 from uavnav.riskmap import RiskMap
 from uavnav.riskmap_io import RiskMapSink, iter_snapshots, read_grid_metadata
 
@@ -145,7 +146,7 @@ def test_riskmap_options_and_sink_factory(tmp_path):
     assert "--corridor" in CliRunner().invoke(cmd, ["--help"]).output
 
     traj = np.array([[W0 + 5, N0 - 40, Z0 + 34], [W0 + 27, N0 - 40, Z0 + 34]])
-    sink = make_riskmap_sink(opts, dem_path=dem, trajectory=traj, crs=CRS, outdir=tmp_path / "out")
+    sink = build_riskmap_sink(opts, dem_path=dem, trajectory=traj, crs=CRS, outdir=tmp_path / "out")
     sp = sink.spec
     assert (sp.west, sp.north, sp.nx, sp.ny) == (W0, N0, 60, 40)
     assert sp.z_bottom <= Z0 + 4.0 - 2.0 and sp.z_top >= Z0 + 34 + opts.z_margin
@@ -160,7 +161,16 @@ def test_riskmap_options_and_sink_factory(tmp_path):
     assert "exp(-h/15 m)" in d.tags["UAVNAV_PRIOR_MODEL"]
     np.testing.assert_allclose(d.ground, Z0 + 4.0)
     with pytest.raises(InputError):
-        make_riskmap_sink(RiskMapOptions(), crs=CRS, outdir=tmp_path)
+        build_riskmap_sink(RiskMapConfig(), crs=CRS, outdir=tmp_path)
+    # the library validates its config; the CLI names the option from ConfigError.field
+    with pytest.raises(ConfigError, match="r_clamp: need 0 < MIN < MAX < 1") as err:
+        RiskMapConfig(r_clamp=(0.5, 0.4))
+    assert isinstance(err.value, InputError) and err.value.field == "r_clamp"
+    r = CliRunner().invoke(cmd, ["--r-clamp", "0.5,0.4"])
+    assert r.exit_code != 0 and "Invalid value for --r-clamp: need 0 < MIN < MAX < 1, got 0.5,0.4" in r.output
+    for bad in (dict(bounds=(1.0, 2.0, 3.0)), dict(xi=0.0), dict(prior=1.0), dict(cell=-1.0)):
+        with pytest.raises(ConfigError):
+            RiskMapConfig(**bad)
     assert W_TEST == 320 and H_TEST == 240
 
 
@@ -170,9 +180,9 @@ def test_end_to_end_on_the_samples_against_simulator_truth(samples, tmp_path):
 
     truth = Truth.load(samples / "flight.truth.npz")
     n = 60  # the first 6 s of the flight
-    opts = RiskMapOptions(max_range=100.0)
+    opts = RiskMapConfig(max_range=100.0)
     traj = truth.T_map_cam[:n, :3, 3]
-    sink = make_riskmap_sink(
+    sink = build_riskmap_sink(
         opts,
         dem_path=samples / "dem.tif",
         trajectory=traj,

@@ -20,13 +20,12 @@ The map CRS is stored in the MCAP metadata record ``uavnav`` (key ``map_crs``).
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .fileio import atomic_path
+from .fileio import AtomicSink, atomic_path
 
 _SEP = "=" * 80 + "\n"
 _HEADER = """builtin_interfaces/Time stamp
@@ -110,7 +109,7 @@ def _ns(t: float) -> int:
     return max(int(round(t * 1e9)), 0)
 
 
-class DepthMcapSink:
+class DepthMcapSink(AtomicSink):
     """Sink writing ``depth.mcap`` (see module docstring). Atomic: complete or absent.
 
     Use as a context manager; call :meth:`update` per frame with
@@ -119,15 +118,14 @@ class DepthMcapSink:
 
     def __init__(self, path, *, frame_id: str = "camera_optical", map_frame: str = "map",
                  metadata: dict | None = None):
+        super().__init__()
         self.path = Path(path)
         self.frame_id = frame_id
         self.map_frame = map_frame
         self.frames = 0
-        self._stack = contextlib.ExitStack()
         from mcap_ros2.writer import Writer
 
-        tmp = self._stack.enter_context(atomic_path(self.path))
-        self._fh = self._stack.enter_context(open(tmp, "wb"))
+        self._fh = self._open_output(self.path)
         self._w = Writer(self._fh)
         self._schemas = {
             "image": self._w.register_msgdef("sensor_msgs/msg/Image", IMAGE_MSGDEF),
@@ -140,7 +138,6 @@ class DepthMcapSink:
                              "(Sinopoli et al. 2001; REFERENCE.md section 2)"}
         meta.update({k: str(v) for k, v in (metadata or {}).items()})
         self._w.add_metadata("uavnav", meta)
-        self._closed = False
 
     def _image(self, header, a: np.ndarray) -> dict:
         a = np.ascontiguousarray(a, dtype="<f4")
@@ -188,22 +185,6 @@ class DepthMcapSink:
             self._w.finish()
             self._stack.close()
         return {"depth_frames": self.frames, "path": str(self.path)}
-
-    def abort(self) -> None:
-        if not self._closed:
-            self._closed = True
-            err = RuntimeError("aborted")
-            self._stack.__exit__(RuntimeError, err, None)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
 
 
 class PanelRecorder:

@@ -49,3 +49,41 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator:
     """Open a temporary file for writing; it replaces ``path`` only if the block succeeds."""
     with atomic_path(path) as tmp, open(tmp, mode, **kwargs) as fh:
         yield fh
+
+
+class AtomicSink:
+    """Base of the per-frame sinks whose outputs are atomic: complete on :meth:`close`, or absent.
+
+    Subclasses open their outputs on ``self._stack`` (an :class:`contextlib.ExitStack`,
+    e.g. with :meth:`_open_output`), write per frame, and implement :meth:`close`, which
+    finishes them and ends with ``self._stack.close()`` (the renames). :meth:`abort`, or
+    leaving a ``with`` block on an exception, discards every output instead.
+    """
+
+    def __init__(self):
+        self._stack = contextlib.ExitStack()
+        self._closed = False
+
+    def _open_output(self, path, mode: str = "wb"):
+        """A file handle on a temporary beside ``path``; renamed onto it when the stack closes."""
+        return self._stack.enter_context(atomic_open(path, mode))
+
+    def close(self):
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        """Discard the partial outputs (nothing is written)."""
+        if not self._closed:
+            self._closed = True
+            err = RuntimeError("aborted")
+            self._stack.__exit__(RuntimeError, err, None)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False

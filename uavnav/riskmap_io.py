@@ -31,7 +31,6 @@ updates a :class:`~uavnav.riskmap.RiskMap` and writes, in ``OUTDIR``:
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
 from collections.abc import Iterator
@@ -41,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .fileio import atomic_path
+from .fileio import AtomicSink, atomic_path
 from .grid import GridSpec, write_riskmap
 from .riskmap import RiskMap
 
@@ -121,7 +120,7 @@ def voxel_grid_message(t: float, risk: np.ndarray, spec: GridSpec):
     )
 
 
-class RiskMapSink:
+class RiskMapSink(AtomicSink):
     """Consumer of ``build-riskmap``'s per-frame depth maps: updates and records the risk map.
 
     Use as a context manager (or call :meth:`close`): on a normal exit the GeoTIFFs are
@@ -156,6 +155,7 @@ class RiskMapSink:
         tags: dict | None = None,
         png=None,
     ):
+        super().__init__()
         self.map = riskmap
         self.spec = riskmap.spec
         self.outdir = Path(outdir)
@@ -175,8 +175,6 @@ class RiskMapSink:
         self.update_seconds = 0.0
         self._t_last_snap: float | None = None
         self._t_last: float | None = None
-        self._closed = False
-        self._stack = contextlib.ExitStack()
         self._writer = None
         self._origin = grid_origin(self.spec)
         if snapshot_every is not None:
@@ -187,8 +185,7 @@ class RiskMapSink:
     def _open_mcap(self) -> None:
         from mcap_protobuf.writer import Writer
 
-        tmp = self._stack.enter_context(atomic_path(self.outdir / "riskmap.mcap"))
-        fh = self._stack.enter_context(open(tmp, "wb"))
+        fh = self._open_output(self.outdir / "riskmap.mcap")
         self._writer = Writer(fh)
         self._stack.callback(self._writer.finish)  # runs before the file closes and is renamed
         sp = self.spec
@@ -358,23 +355,6 @@ class RiskMapSink:
         self._closed = True
         self._stack.close()
         return self.summary()
-
-    def abort(self) -> None:
-        """Discard the partial MCAP (nothing is written)."""
-        if not self._closed:
-            self._closed = True
-            err = RuntimeError("aborted")
-            self._stack.__exit__(RuntimeError, err, None)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
 
     def summary(self) -> dict:
         """Frames received/used, cells updated, occupied cells, snapshots, update time."""

@@ -1,0 +1,239 @@
+"""The risk map of one flight: its settings, grid sizing, DEM prior and output sink.
+
+``uavnav build-riskmap`` and ``benchmarks/bench_riskmap.py`` both build their map here,
+so the benchmark scores the very grid and prior the command writes::
+
+    config = RiskMapConfig(cell=2.0)
+    sink = build_riskmap_sink(config, route=route, dem_path=dem, trajectory=traj_map,
+                              crs=crs, outdir=outdir)
+    ...  # sink.update(stamp, depth, var, K, T_map_cam, pose_cov) per frame; sink.close()
+
+The grid covers, in order of precedence, ``bounds``, the route's corridor, or the flown
+trajectory plus the camera's useful range (:func:`uavnav.riskmap.make_grid`); its
+altitude axis spans the terrain to the highest flight altitude plus ``z_margin``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .errors import InputError
+
+if TYPE_CHECKING:
+    from .riskmap import RiskMap
+
+
+class ConfigError(InputError):
+    """A bad :class:`RiskMapConfig` value: ``field`` names it, ``reason`` says why."""
+
+    def __init__(self, field: str, reason: str):
+        super().__init__(f"{field}: {reason}")
+        self.field = field
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class RiskMapConfig:
+    """Settings of the risk map (units: metres, seconds, probabilities).
+
+    Attributes
+    ----------
+    cell : float
+        Cubic cell size (m), axis-aligned in the planning CRS.
+    corridor : float
+        With a route: the grid covers its path widened by this many metres on each side.
+    bounds : (W, S, E, N) or (W, S, E, N, ZMIN, ZMAX), optional
+        Grid extent in the planning CRS (m; altitudes m AMSL); overrides the sizing from
+        the route or trajectory.
+    xi : float
+        Obstacle-depth scale ξ of the sensor model, eq. (5) (m).
+    prior : float
+        Flat prior occupancy R0 without a DEM.
+    prior_curve : (P_GROUND, P_HIGH, SCALE)
+        With a DEM: the :class:`~uavnav.riskmap.HeightPrior` above the terrain.
+    p_clamp, r_clamp : (MIN, MAX)
+        Clamps of the sensor model's probability and of the map's probability.
+    max_range : float
+        Useful camera range (m along the optical axis); the grid around a trajectory
+        extends this far.
+    sigma_max : float, optional
+        Depth pixels with a larger standard deviation (m) are skipped. None: 4 with the
+        DEM prior, 2 with a flat prior.
+    z_margin : float
+        The altitude axis extends this far (m) above the highest flight altitude.
+    snapshot_every : float
+        Seconds of log time between snapshots in ``riskmap.mcap`` (0: final only).
+    footprint : bool
+        Sensor model averaged over the cell's image footprint (else the centre pixel).
+    """
+
+    cell: float = 2.0
+    corridor: float = 150.0
+    bounds: tuple[float, ...] | None = None
+    xi: float = 3.0
+    prior: float = 0.5
+    prior_curve: tuple[float, float, float] = (0.40, 0.05, 15.0)
+    p_clamp: tuple[float, float] = (0.02, 0.98)
+    r_clamp: tuple[float, float] = (0.1192, 0.971)
+    max_range: float = 150.0
+    sigma_max: float | None = None
+    z_margin: float = 20.0
+    snapshot_every: float = 1.0
+    footprint: bool = True
+
+    def __post_init__(self):
+        for name in ("p_clamp", "r_clamp"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo < hi < 1:
+                raise ConfigError(name, f"need 0 < MIN < MAX < 1, got {lo},{hi}")
+        if self.bounds is not None and len(self.bounds) not in (4, 6):
+            raise ConfigError("bounds", f"need W,S,E,N or W,S,E,N,ZMIN,ZMAX, got {len(self.bounds)} numbers")
+        if len(self.prior_curve) != 3:
+            n = len(self.prior_curve)
+            raise ConfigError("prior_curve", f"need P_GROUND,P_HIGH,SCALE, got {n} numbers")
+        checks = (
+            ("cell", self.cell > 0, "must be > 0 m"),
+            ("corridor", self.corridor >= 0, "must be >= 0 m"),
+            ("xi", self.xi > 0, "must be > 0 m"),
+            ("prior", 0 < self.prior < 1, "must be in (0, 1)"),
+            ("max_range", self.max_range > 0, "must be > 0 m"),
+            ("sigma_max", self.sigma_max is None or self.sigma_max > 0, "must be > 0 m"),
+            ("z_margin", self.z_margin >= 0, "must be >= 0 m"),
+            ("snapshot_every", self.snapshot_every >= 0, "must be >= 0 s"),
+        )
+        for name, ok, reason in checks:
+            if not ok:
+                raise ConfigError(name, f"{reason}, got {getattr(self, name)}")
+
+
+@dataclass
+class FlightRiskMap:
+    """A fresh risk map for one flight, ready for :class:`~uavnav.riskmap_io.RiskMapSink`."""
+
+    map: RiskMap  # grid (``map.spec``), prior and sensor-model settings
+    ground: np.ndarray  # (ny, nx) float32 terrain m AMSL per column, NaN without a DEM
+    tags: dict  # GeoTIFF tags describing the prior and the cell size
+
+
+def build_riskmap(
+    config: RiskMapConfig,
+    *,
+    route=None,
+    dem_path=None,
+    trajectory=None,
+    crs: str | None = None,
+) -> FlightRiskMap:
+    """Size the grid, build the prior and the :class:`~uavnav.riskmap.RiskMap`.
+
+    Parameters
+    ----------
+    config : RiskMapConfig
+    route : uavnav.route.Route, optional
+        Sizes the grid (corridor of ``config.corridor`` m) and gives flight altitudes.
+    dem_path : path, optional
+        DEM for the prior (:func:`~uavnav.riskmap.prior_from_dem`) and the terrain per column.
+    trajectory : ndarray (M, 3), optional
+        Flown positions in the map frame (x, y m in ``crs``, z m AMSL); sizes the grid
+        without a route (plus ``config.max_range``) and gives flight altitudes.
+    crs : str, optional
+        Planning CRS (the DEM's, or the local frame's without a DEM); default the route's.
+
+    Raises
+    ------
+    InputError
+        No CRS, nothing to size the grid or its altitude axis with, or a grid too large.
+    """
+    # imported here: the CLI builds a RiskMapConfig without paying for numba
+    from .riskmap import (
+        HeightPrior,
+        RiskMap,
+        altitude_span,
+        extent_around_route,
+        extent_around_trajectory,
+        ground_from_dem,
+        make_grid,
+        prior_from_dem,
+    )
+
+    if crs is None:
+        crs = route.crs if route is not None else None
+    if crs is None:
+        raise InputError("no planning CRS: give --dem or a log with a geodetic origin")
+    traj = None if trajectory is None else np.asarray(trajectory, float).reshape(-1, 3)
+    if config.bounds is not None:
+        bounds = tuple(config.bounds[:4])
+    elif route is not None:
+        bounds = extent_around_route(route, config.corridor)
+    elif traj is not None and len(traj):
+        bounds = extent_around_trajectory(traj, config.max_range)
+    else:
+        raise InputError("cannot size the risk map: give --route, --bounds or a log with odometry")
+
+    flight_z = []
+    if traj is not None and len(traj):
+        flight_z.append(traj[:, 2])
+    if route is not None:
+        flight_z.append(np.asarray(route.alt_amsl, float))
+    flight_z = np.concatenate(flight_z) if flight_z else np.array([])
+
+    spec2d = make_grid(crs, bounds, (0.0, config.cell), config.cell)
+    ground = (
+        ground_from_dem(spec2d, dem_path)
+        if dem_path is not None
+        else np.full((spec2d.ny, spec2d.nx), np.nan, np.float32)
+    )
+    if config.bounds is not None and len(config.bounds) == 6:
+        z_span = tuple(config.bounds[4:])
+    else:
+        if flight_z.size == 0:
+            raise InputError("no flight altitudes to size the altitude axis: give --bounds W,S,E,N,ZMIN,ZMAX")
+        z_span = altitude_span(ground, flight_z, margin=config.z_margin, reach=config.max_range)
+    spec = make_grid(crs, bounds, z_span, config.cell)
+    if dem_path is not None:
+        curve = HeightPrior(*config.prior_curve)
+        prior = prior_from_dem(spec, ground, curve, flat=config.prior)
+        prior_desc = curve.describe()
+    else:
+        prior = config.prior
+        prior_desc = f"flat R0 = {config.prior:g} (no DEM)"
+    sigma_max = config.sigma_max
+    if sigma_max is None:
+        sigma_max = 4.0 if dem_path is not None else 2.0
+    rm = RiskMap(
+        spec,
+        prior,
+        xi=config.xi,
+        p_clamp=config.p_clamp,
+        r_clamp=config.r_clamp,
+        max_range=config.max_range,
+        sigma_max=sigma_max,
+        footprint=config.footprint,
+    )
+    tags = {"UAVNAV_PRIOR_MODEL": prior_desc, "UAVNAV_CELL_SIZE_M": f"{spec.cell:g}"}
+    return FlightRiskMap(map=rm, ground=ground, tags=tags)
+
+
+def build_riskmap_sink(
+    config: RiskMapConfig,
+    *,
+    route=None,
+    dem_path=None,
+    trajectory=None,
+    crs: str | None = None,
+    outdir,
+    png=None,
+):
+    """:func:`build_riskmap`, wrapped in the :class:`~uavnav.riskmap_io.RiskMapSink` writing ``outdir``.
+
+    ``png``: optional path of the figure (:func:`~uavnav.riskmap_io.plot_riskmap`).
+    The sink writes ``riskmap.mcap`` with a snapshot every ``config.snapshot_every`` s.
+    """
+    from .riskmap_io import RiskMapSink
+
+    built = build_riskmap(config, route=route, dem_path=dem_path, trajectory=trajectory, crs=crs)
+    return RiskMapSink(
+        built.map, outdir, ground=built.ground, tags=built.tags, png=png, snapshot_every=config.snapshot_every
+    )
