@@ -41,6 +41,14 @@ def test_enu_map_round_trip_and_geoid():
     assert abs(d_map / d_enu - 1) < 1e-3
 
 
+def test_single_point_has_the_shape_of_a_point():
+    p = np.array([120.0, -45.0, 30.0])
+    m = FRAME.enu_to_map(p)
+    assert m.shape == (3,)
+    np.testing.assert_allclose(m, FRAME.enu_to_map(p[None])[0])
+    np.testing.assert_allclose(FRAME.map_to_enu(m), p, atol=1e-4)
+
+
 def test_grid_convergence_rotation():
     # UTM 10N near La Honda: meridian convergence ~ (lon - lon_c) * sin(lat) ~ 0.42 deg.
     r = FRAME.rotation_enu_to_map([0.0, 0.0, 0.0])

@@ -157,13 +157,15 @@ class LocalFrame:
         enu = np.asarray(enu, dtype=float)
         lon, lat, h = self.enu_to_geodetic(enu)
         x, y = lonlat_to_crs(self.crs, lon, lat)
-        return np.stack([x, y, h - self.geoid_offset], axis=-1).reshape(enu.shape)
+        z = np.reshape(h - self.geoid_offset, np.shape(x))
+        return np.stack([x, y, z], axis=-1).reshape(enu.shape)
 
     def map_to_enu(self, xyz) -> np.ndarray:
         """Map frame (x, y in ``crs``, z orthometric, metres) to ENU (m). Shape (..., 3)."""
         xyz = np.asarray(xyz, dtype=float)
         lon, lat = crs_to_lonlat(self.crs, xyz[..., 0], xyz[..., 1])
-        return self.geodetic_to_enu(lon, lat, xyz[..., 2] + self.geoid_offset).reshape(xyz.shape)
+        h = np.reshape(xyz[..., 2] + self.geoid_offset, np.shape(lon))
+        return self.geodetic_to_enu(lon, lat, h).reshape(xyz.shape)
 
     def rotation_enu_to_map(self, enu_point, step: float = 10.0) -> np.ndarray:
         """Rotation taking ENU direction vectors to map-frame directions near ``enu_point``.
