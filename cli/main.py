@@ -48,3 +48,7 @@ def cli() -> None:
     CRS (x east, y north, z metres AMSL); lon/lat are WGS 84 degrees.
     """
 
+
+
+if __name__ == "__main__":  # python -m uavnav.cli.main
+    cli()
