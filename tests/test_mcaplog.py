@@ -524,11 +524,8 @@ def test_directory_and_missing_file(tmp_path):
         open_log(tmp_path / "empty")
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
-    with open_log(junk) as log:
-        inv = log.inventory()
-        assert "not a readable MCAP" in str(inv.damage[0])
-        with pytest.raises(InputError, match="no image topic"):
-            _ = log.camera
+    with open_log(junk) as log, pytest.raises(InputError, match="not an MCAP file"):
+        log.inventory()
     shutil.rmtree(tmp_path / "empty")
     assert Path(tmp_path).exists()
 
@@ -560,3 +557,16 @@ def test_simulator_ros2_and_foxglove_logs_give_the_same_poses(tmp_path):
     truth = Truth.load(sims["ros2"].with_suffix(".truth.npz"))
     # the logged (noisy, drifting) camera poses are the true ones within the odometry error
     assert np.max(np.abs(T_r[:, :3, 3] - truth.T_enu_cam[:6, :3, 3])) < 0.5
+
+
+def test_a_file_that_is_not_mcap_is_refused_in_one_line(tmp_path):
+    from click.testing import CliRunner
+    from uavnav.cli.main import cli
+
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("garbage\n")
+    res = CliRunner().invoke(cli, ["build-riskmap", str(bad), "-o", str(tmp_path / "out")])
+    assert res.exit_code != 0
+    assert "not an MCAP file" in res.output
+    assert "Traceback" not in res.output
+    assert not (tmp_path / "out" / "depth.mcap").exists()

@@ -260,6 +260,9 @@ def _iter_records(files: list[Path], damage: list[Damage], state: dict) -> Itera
                     if str(exc):
                         reason += f": {exc}"[:120]
                     if good == 0 and n == 0:
+                        if type(exc).__name__ == "InvalidMagic":
+                            raise InputError(f"{f}: not an MCAP file (its first bytes are not the "
+                                             "MCAP magic)") from None
                         reason = f"not a readable MCAP file ({reason})"
                     damage.append(Damage(str(f), good, size, n, reason))
                     break
