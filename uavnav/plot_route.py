@@ -60,7 +60,9 @@ def plot_plan(path: str | os.PathLike, dem, plan, lod_levels: list[int] | None =
                         textcoords="offset points")
     ax.plot(*wxy[0], "g^", ms=12, label="start")
     ax.plot(*wxy[-1], "rs", ms=10, label="goal")
-    pad = 0.15 * max(np.ptp(plan.path_xy[:, 0]), np.ptp(plan.path_xy[:, 1]), 10 * dem.dx)
+    # Enough surrounding terrain to see why the route goes where it goes, even on short routes.
+    span = max(np.ptp(plan.path_xy[:, 0]), np.ptp(plan.path_xy[:, 1]))
+    pad = max(0.25 * span, 40 * abs(dem.dx))
     px, py = plan.path_xy[:, 0], plan.path_xy[:, 1]
     ax.set_xlim(max(extent[0], px.min() - pad), min(extent[1], px.max() + pad))
     ax.set_ylim(max(extent[2], py.min() - pad), min(extent[3], py.max() + pad))
