@@ -248,6 +248,7 @@ def cli_riskmap(log_path: Path, truth: Truth, args) -> RiskMap:
         max_range=args.max_range,
         sigma_max=args.sigma_max,
         footprint=bool(args.footprint),
+        footprint_rank=getattr(args, "footprint_rank", RiskMapConfig.footprint_rank),
         p_clamp=(args.p_min, 0.98),
     )
     return build_riskmap(
@@ -460,6 +461,8 @@ def main(argv=None) -> int:
         action="store_false",
         help="the paper's centre-pixel comparison only (no footprint / pose sampling; faster)",
     )
+    ap.add_argument("--footprint-rank", type=int, default=RiskMapConfig.footprint_rank,
+                    help="as build-riskmap --footprint-rank")
     ap.add_argument("--cache", default=None, help="directory to cache the rendered true depth maps in")
     args = ap.parse_args(argv)
     for log in args.logs:

@@ -103,7 +103,10 @@ def _plane_images(Z0, t_cam, W=240, H=180, f=220.0, seed=0, noise=1.0, n=2):
 def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
     Z0 = 30.0
     imgs, poses, K = _plane_images(Z0, t_cam, n=2, noise=2.0)  # the noise the model assumes
-    est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1)
+    # var_scale 1: the sandwich variance itself (the default inflation is for the correlated
+    # errors of real sequences, which this ideal pair does not have)
+    est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1,
+                         var_scale=1.0)
     est.update(imgs[0], poses[0])
     res = est.update(imgs[1], poses[1])
     Zt = Z0 - poses[1][2, 3]
@@ -114,7 +117,7 @@ def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
     assert np.median(np.abs(err)) < 0.04    # one image pair, 2 DN noise, 4-5 px of parallax
     # measurement variance is calibrated: |error| < 2 sigma for about 95 % of pixels
     cal = np.mean(np.abs(res.rho[ok] - 1 / Zt) < 2 * np.sqrt(res.var_rho[ok]))
-    assert 0.85 < cal < 0.995
+    assert 0.92 < cal < 0.985
 
 
 def test_edge_variance_covers_a_depth_step_and_ignores_slopes_and_noise():
@@ -234,3 +237,23 @@ def test_estimator_validates_inputs():
         est.update(np.zeros((10, 10)), np.eye(4))
     res = est.update(np.zeros((60, 80), np.uint8), np.eye(4))
     assert np.isnan(res.depth).all()  # first image: no information
+
+
+def test_reference_lag_doubles_the_baseline_of_each_measurement():
+    """With reference_lag 2 the measurement at frame 2 is made against frame 0: twice the
+    parallax, so a quarter of the image-noise variance, and still unbiased."""
+    Z0 = 40.0
+    imgs, poses, K = _plane_images(Z0, (0.4, 0.0, 0.0), n=3, noise=2.0)
+    meas = {}
+    for lag in (1, 2):
+        est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1,
+                             reference_lag=lag)
+        for img, T in zip(imgs, poses):
+            est.update(img, T)
+        meas[lag] = est.last_measurement  # frame 2's measurement before fusion: (rho, var)
+    ok = np.isfinite(meas[1][0]) & np.isfinite(meas[2][0])
+    assert ok.mean() > 0.5
+    for lag in (1, 2):
+        assert abs(np.median(meas[lag][0][ok]) * Z0 - 1) < 0.01
+    ratio = np.median(meas[2][1][ok]) / np.median(meas[1][1][ok])
+    assert 0.15 < ratio < 0.4

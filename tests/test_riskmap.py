@@ -291,8 +291,9 @@ def test_new_obstacle_where_the_map_said_free_is_detected_within_a_few_frames():
                 return n
         return 99
 
-    assert run((0.1192, 0.971)) <= 3
-    assert run((1e-6, 1 - 1e-6)) > 6  # without the clamp the same map is much slower to react
+    fast = run((0.1192, 0.971))
+    assert fast <= 3
+    assert run((1e-6, 1 - 1e-6)) >= 3 * fast  # without the clamp the same map is much slower to react
 
 
 # ---------------------------------------------------------------------------------------
@@ -358,7 +359,7 @@ def test_grid_extent_helpers():
 
 
 def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
-    """Per-cell twin of the footprint mode: 5 unscented samples of the projection, p averaged."""
+    """Per-cell twin of the footprint mode: 9 samples of the projection, the rank-th largest p."""
     spec = rm.spec
     l = rm.logodds.astype(np.float64).copy()
     Tinv = np.linalg.inv(T)
@@ -367,7 +368,8 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
     h, w = depth.shape
     lmin, lmax = logit(np.array(rm.r_clamp))
     cvar = spec.cell**2 / 12
-    offsets = [(0, 0, 1 / 3)] + [(du, dv, 1 / 6) for du, dv in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+    c = np.sqrt(0.5)
+    offsets = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (c, c), (c, -c), (-c, c), (-c, -c)]
     for k in range(spec.nz):
         for i in range(spec.ny):
             for j in range(spec.nx):
@@ -383,8 +385,8 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
                 var_lat = cvar + 0.5 * (np.trace(P) - along) + 0.5 * (np.trace(A) * r2 - pc @ A @ pc)
                 a_px = np.sqrt(3 * var_lat) * K[0, 0] / pc[2]
                 r0 = rm.prior[k, i, j]
-                ps, ws, n_used, n_hidden = 0.0, 0.0, 0, 0
-                for du, dv, wq in offsets:
+                ps, n_hidden = [], 0
+                for du, dv in offsets:
                     ui, vi = int(np.floor(uc + a_px * du + 0.5)), int(np.floor(vc + a_px * dv + 0.5))
                     if not (0 <= ui < w and 0 <= vi < h):
                         continue
@@ -397,14 +399,12 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
                         or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell
                     ):
                         continue
-                    n_used += 1
                     s = pc[2] - d
                     n_hidden += s > 6 * np.sqrt(sig**2 + rm.xi**2)
-                    ps += wq * float(sensor_model(s, sig, rm.xi, r0))
-                    ws += wq
-                if ws < 0.5 or n_hidden == n_used:
+                    ps.append(float(sensor_model(s, sig, rm.xi, r0)))
+                if len(ps) < 3 or n_hidden == len(ps):
                     continue
-                p = np.clip(ps / ws, *rm.p_clamp)
+                p = np.clip(sorted(ps)[-rm.footprint_rank], *rm.p_clamp)
                 l0 = logit(r0)
                 l[k, i, j] = np.clip(l[k, i, j] + logit(p) - l0, min(lmin, l0), max(lmax, l0))
     return l
@@ -424,3 +424,32 @@ def test_footprint_mode_matches_per_cell_brute_force():
     st = rm.update(depth, var, K_TEST, T, pose_sigma=cov)
     assert st.cells_changed > 500
     np.testing.assert_allclose(rm.logodds, ref, atol=2e-4)
+    for rank in (1, 3):  # the other order statistics
+        rm = RiskMap(spec, prior, xi=2.5, max_range=60.0, footprint=True, footprint_rank=rank)
+        ref = brute_force_footprint(rm, depth, var, K_TEST, T, cov)
+        rm.update(depth, var, K_TEST, T, pose_sigma=cov)
+        np.testing.assert_allclose(rm.logodds, ref, atol=2e-4)
+
+
+def test_too_uncertain_depth_is_no_depth():
+    """Pixels whose σ exceeds sigma_max carry no information: the map is as if they were NaN."""
+    spec = cell_grid(-10.0, -40.0, 0.0, 60, 40, 16, cell=2.0)
+    rng = np.random.default_rng(4)
+    prior = rng.uniform(0.05, 0.5, spec.shape).astype(np.float32)
+    T = look_at((-8.0, -10.0, 20.0), (60.0, 5.0, 0.0))
+    depth = render_depth(T, [(30.0, -6.0, 0.0, 34.0, 2.0, 14.0)], ground_z=0.0)
+    depth[~np.isfinite(depth)] = 200.0  # no sky: the far cut applies
+    var = (0.02 + (0.03 * depth) ** 2).astype(np.float32)
+    vague = depth > 60.0
+    assert 0.1 < vague.mean() < 0.9
+    var[vague] = 50.0  # σ ~ 7 m > sigma_max
+    cov = np.diag([0.2, 0.2, 0.1, 1e-5, 1e-5, 4e-5])
+    out = []
+    for d in (depth, np.where(vague, np.nan, depth)):
+        rm = RiskMap(spec, prior, xi=3.0, max_range=150.0, sigma_max=4.0)
+        st = rm.update(d, var, K_TEST, T, pose_sigma=cov)
+        out.append((rm.logodds.copy(), st))
+    assert out[0][1].cells_changed > 1000
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    # and the frustum block stops at the farthest usable surface, not at the vague ones
+    assert out[0][1].block == out[1][1].block

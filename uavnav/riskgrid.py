@@ -67,7 +67,10 @@ class RiskMapConfig:
     snapshot_every : float
         Seconds of log time between snapshots in ``riskmap.mcap`` (0: final only).
     footprint : bool
-        Sensor model averaged over the cell's image footprint (else the centre pixel).
+        Sensor model at 9 points of the cell's image footprint (else the centre pixel).
+    footprint_rank : int
+        The footprint's ``footprint_rank``-th largest sensor-model value is the cell's
+        (1, 2 or 3; :class:`~uavnav.riskmap.RiskMap`).
     """
 
     cell: float = 2.0
@@ -83,6 +86,7 @@ class RiskMapConfig:
     z_margin: float = 20.0
     snapshot_every: float = 1.0
     footprint: bool = True
+    footprint_rank: int = 3
 
     def __post_init__(self):
         for name in ("p_clamp", "r_clamp"):
@@ -103,6 +107,7 @@ class RiskMapConfig:
             ("sigma_max", self.sigma_max is None or self.sigma_max > 0, "must be > 0 m"),
             ("z_margin", self.z_margin >= 0, "must be >= 0 m"),
             ("snapshot_every", self.snapshot_every >= 0, "must be >= 0 s"),
+            ("footprint_rank", self.footprint_rank in (1, 2, 3), "must be 1, 2 or 3"),
         )
         for name, ok, reason in checks:
             if not ok:
@@ -211,6 +216,7 @@ def build_riskmap(
         max_range=config.max_range,
         sigma_max=sigma_max,
         footprint=config.footprint,
+        footprint_rank=config.footprint_rank,
     )
     tags = {"UAVNAV_PRIOR_MODEL": prior_desc, "UAVNAV_CELL_SIZE_M": f"{spec.cell:g}"}
     return FlightRiskMap(map=rm, ground=ground, tags=tags)

@@ -15,14 +15,26 @@ distance along the optical axis is compared with the measured depth at its proje
 ``s >> 0``: hidden behind it (p -> R_0, no change). σ² of ``s`` = depth variance at
 the pixel + camera position error along the ray + the cell's extent (c²/12).
 
-By default (``footprint=True``) the comparison is made at 5 points of the cell's image
-footprint widened by the lateral pose uncertainty (the unscented points of the
-projection's distribution) and the 5 values of (5) are averaged: (5) marginalised over
-where the cell really projects. This keeps a misregistered depth edge from casting
-full-strength "free" votes on obstacle cells (+3 to +4 points of detection on the
-simulated flights, about 3x the cost); ``footprint=False`` is the paper's centre pixel.
-The kernel is compiled with numba (the per-cell work does not vectorise well in numpy:
-a numpy twin of the centre method, ``engine="numpy"``, is kept as a reference).
+By default (``footprint=True``) the comparison is made at 9 points of the cell's image
+footprint widened by the lateral pose uncertainty (the centre and a ring of eight at
+√3·σ_lat, σ_lat² = c²/12 + the pose error across the ray) and the cell takes the
+*third largest* of the 9 values of (5) (``footprint_rank``). A cell is occupied if any
+part of it holds a surface, so the rays through it combine as an "or", not an average:
+averaging let the background seen past a thin tree or a building's edge outvote the
+rays that hit it (a cell at a silhouette edge averaged to about its prior). The third
+largest rather than the largest, so that a pixel or two of foreground depth bled across
+an occlusion edge cannot mark the free cell beside an obstacle (with the largest or the
+second largest the false alarms next to obstacles double). ``footprint=False`` is the
+paper's centre pixel.
+The kernel is compiled with numba and runs the altitude layers of the frustum block in
+parallel (``numba.set_num_threads`` sets the threads; the per-cell work does not
+vectorise well in numpy: a numpy twin of the centre method, ``engine="numpy"``, is kept
+as a reference).
+
+Only what can change is visited: the frustum's sub-block, cut per row to the cells
+that project into the image, and in depth to the farthest *usable* surface (σ within
+``sigma_max``) plus its thickness and uncertainty — far terrain whose depth is too vague
+to use costs nothing.
 
 Skipping large σ matters: the expected evidence that (5) gives a cell truly holding the
 surface (measured s ~ N(+1 m, σ²)) turns negative when σ grows too large — for ξ = 3 m
@@ -159,9 +171,12 @@ def _sigmoid(l):
 
 
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
-# footprint samples: the centre and four points at ±√3 σ_lateral (unscented points of a 2D Gaussian)
-DU = np.array([0.0, 1.0, -1.0, 0.0, 0.0])
-DV = np.array([0.0, 0.0, 0.0, 1.0, -1.0])
+FOOTPRINT_MIN_USED = 3  # footprint samples with usable depth needed to update a cell
+# footprint samples (unit radius = √3 σ_lateral): the centre and a ring of eight points,
+# on both image axes and the diagonals
+_D = math.sqrt(0.5)
+DU = np.array([0.0, 1.0, -1.0, 0.0, 0.0, _D, _D, -_D, -_D])
+DV = np.array([0.0, 0.0, 0.0, 1.0, -1.0, _D, -_D, _D, -_D])
 
 
 @nb.njit(cache=True, inline="always")
@@ -208,7 +223,7 @@ def _interval(a, b, lo, hi):
     return lo, hi
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def _update_kernel(
     logodds,
     l0,
@@ -244,7 +259,8 @@ def _update_kernel(
     lmin,
     lmax,
     n_samples,
-    w_centre,
+    rank,
+    min_used,
     lat_to_depth,
 ):
     """Update the cells of the block [k0:k1, i0:i1, j0:j1] in place; returns counts.
@@ -265,7 +281,7 @@ def _update_kernel(
     n_meas = 0
     n_changed = 0
     xi2 = xi * xi
-    for k in range(k0, k1):
+    for k in nb.prange(k0, k1):
         dz = zb + (k + 0.5) * cell - t[2]
         for i in range(i0, i1):
             dy = north - (i + 0.5) * cell - t[1]
@@ -321,18 +337,19 @@ def _update_kernel(
                 uc = (fx * xc + sk * yc) * iz + cx
                 vc = fy * yc * iz + cy
                 r0 = prior[k, i, j]
-                psum = 0.0
-                wsum = 0.0
+                # the three largest sample values, t1 >= t2 >= t3
+                t1 = -1.0
+                t2 = -1.0
+                t3 = -1.0
                 seen = False
                 n_used = 0
                 n_hidden = 0
                 for q in range(n_samples):
                     if q == 0:
-                        uq, vq, wq = ui, vi, w_centre
+                        uq, vq = ui, vi
                     else:
                         uq = int(math.floor(uc + a_px * DU[q] + 0.5))
                         vq = int(math.floor(vc + a_px * DV[q] + 0.5))
-                        wq = (1.0 - w_centre) / (n_samples - 1)
                         if uq < 0 or uq >= w or vq < 0 or vq >= h:
                             continue
                     d = depth[vq, uq]
@@ -359,14 +376,22 @@ def _update_kernel(
                         p = 0.0
                     else:
                         p = _sensor_model_scalar(s, math.sqrt(s2), xi, r0)
-                    psum += wq * p
-                    wsum += wq
-                if wsum < 0.5:
+                    if p > t1:
+                        t3 = t2
+                        t2 = t1
+                        t1 = p
+                    elif p > t2:
+                        t3 = t2
+                        t2 = p
+                    elif p > t3:
+                        t3 = p
+                if n_used < min_used:
                     continue  # not enough usable depth around the projection
                 n_meas += 1
                 if n_hidden == n_used:
                     continue  # every sample hidden: no information
-                p = psum / wsum
+                # the rank-th largest value: "at least `rank` rays through the cell say so"
+                p = t1 if rank == 1 else (t2 if rank == 2 else t3)
                 if p <= pmin:
                     lp = lpmin  # the common case (free space): no logarithm
                 elif p >= pmax:
@@ -655,12 +680,17 @@ class RiskMap:
     rel_sigma_max : float
         ... or whose σ exceeds this fraction of the measured depth (plus one cell).
     footprint : bool
-        True (default): compare the cell with the depth at 5 points of its image
-        footprint widened by the lateral pose uncertainty (the centre and ±√3·σ_lat
-        along both image axes, weights 1/3 and 1/6: the unscented points of the
-        projection's distribution) and average the 5 sensor-model values, i.e.
-        marginalise (5) over where the cell really projects. False: the paper's
-        centre pixel only, the lateral pose error then counted as depth error.
+        True (default): compare the cell with the depth at 9 points of its image
+        footprint widened by the lateral pose uncertainty (the centre and a ring of 8
+        at √3·σ_lat: on both image axes and the diagonals) and take the
+        ``footprint_rank``-th largest of the 9 sensor-model values (at least
+        ``FOOTPRINT_MIN_USED`` of them with usable depth). False: the paper's centre
+        pixel only, the lateral pose error then counted as depth error.
+    footprint_rank : {1, 2, 3}
+        Which order statistic of the footprint's values is the cell's p: 1 the largest
+        (the cell is as occupied as its most occupied ray), 2 the second largest, 3
+        (default) the third: three rays must agree, so a pixel or two of foreground depth
+        bled across an occlusion edge cannot mark the free cell beside an obstacle.
     engine : {"numba", "numpy"}
         The compiled per-cell kernel (default) or the vectorised numpy twin of the
         centre-pixel method (same result to float32 rounding; about 8x slower).
@@ -679,12 +709,16 @@ class RiskMap:
         sigma_max: float = 4.0,
         rel_sigma_max: float = 0.15,
         footprint: bool = True,
+        footprint_rank: int = 3,
         engine: str = "numba",
     ):
         if engine not in ("numba", "numpy"):
             raise ValueError(f"engine must be 'numba' or 'numpy', got {engine!r}")
         self.engine = engine
         self.footprint = bool(footprint)
+        if footprint_rank not in (1, 2, 3):
+            raise InputError(f"footprint rank must be 1, 2 or 3, got {footprint_rank}")
+        self.footprint_rank = int(footprint_rank)
         if self.footprint and engine != "numba":
             raise ValueError("the numpy engine implements the centre-pixel method only: pass footprint=False")
         self.spec = spec
@@ -815,13 +849,17 @@ class RiskMap:
         if not (np.all(np.isfinite(T)) and np.all(np.isfinite(K))):
             return UpdateStats(None, 0, 0, 0)  # no pose for this frame: nothing to fuse
 
-        finite = np.isfinite(depth) & (depth > 0)
+        with np.errstate(invalid="ignore"):
+            # pixels some cell can use (σ of s >= the depth's own σ)
+            finite = (np.isfinite(depth) & (depth > 0) & (var <= self.sigma_max**2)
+                      & (np.sqrt(var) <= self.rel_sigma_max * depth + self.spec.cell))
+        sky = bool(np.isinf(depth).any())
         far = self.max_range
-        if finite.any() and not np.isinf(depth).any():
-            # nothing beyond the farthest surface (+ its thickness) can change
+        if finite.any() and not sky:
+            # nothing beyond the farthest usable surface (+ its thickness) can change
             dmax = float(np.max(depth[finite]))
             far = min(far, dmax + 3.0 * self.xi + 2.0 * self.spec.cell + 3.0 * self.sigma_max)
-        if not (finite.any() or np.isinf(depth).any()) or far <= self.min_range:
+        if not (finite.any() or sky) or far <= self.min_range:
             return UpdateStats(None, 0, 0, 0)
         block = self.frustum_block(K, w, h, T, far)
         if block is None:
@@ -887,8 +925,9 @@ class RiskMap:
             self.p_clamp[1],
             lmin,
             lmax,
-            5 if self.footprint else 1,
-            1.0 / 3.0 if self.footprint else 1.0,
+            len(DU) if self.footprint else 1,
+            self.footprint_rank if self.footprint else 1,
+            FOOTPRINT_MIN_USED if self.footprint else 1,
             1.0,
         )
         self.cell_updates += changed
