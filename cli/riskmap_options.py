@@ -132,8 +132,8 @@ _OPTIONS = [
         "--footprint/--centre-only",
         default=True,
         show_default=True,
-        help="Compare each cell with the depth at 9 points of its image footprint widened by the "
-        "pose uncertainty (the centre and a ring of 8) or, --centre-only, at its centre pixel only "
+        help="Compare each cell with the depth at 5 points of its image footprint widened by the "
+        "pose uncertainty (the centre and 4 around it) or, --centre-only, at its centre pixel only "
         "(the paper's method: ~2-3x faster, misses more obstacles at depth edges).",
     ),
     click.option(
@@ -141,9 +141,9 @@ _OPTIONS = [
         type=click.IntRange(1, 3),
         default=RiskMapConfig.footprint_rank,
         show_default=True,
-        help="With --footprint: the cell takes the RANK-th largest of its 9 sensor-model values "
-        "(1: its most occupied ray; 3: three rays must agree, so a few pixels of foreground "
-        "depth bled across an occlusion edge cannot mark a free cell).",
+        help="With --footprint: the cell takes the RANK-th largest of its 5 sensor-model values "
+        "(1: its most occupied ray; 2: two rays must agree, so one pixel of foreground depth "
+        "bled across an occlusion edge cannot mark a free cell).",
     ),
     click.option(
         "--snapshot-every",

@@ -248,7 +248,7 @@ def test_reference_lag_doubles_the_baseline_of_each_measurement():
     for lag in (1, 2):
         est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1,
                              reference_lag=lag)
-        for img, T in zip(imgs, poses):
+        for img, T in zip(imgs, poses, strict=True):
             est.update(img, T)
         meas[lag] = est.last_measurement  # frame 2's measurement before fusion: (rho, var)
     ok = np.isfinite(meas[1][0]) & np.isfinite(meas[2][0])

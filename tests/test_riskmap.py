@@ -359,7 +359,7 @@ def test_grid_extent_helpers():
 
 
 def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
-    """Per-cell twin of the footprint mode: 9 samples of the projection, the rank-th largest p."""
+    """Per-cell twin of the footprint mode: 5 samples of the projection, the rank-th largest p."""
     spec = rm.spec
     l = rm.logodds.astype(np.float64).copy()
     Tinv = np.linalg.inv(T)
@@ -368,8 +368,7 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
     h, w = depth.shape
     lmin, lmax = logit(np.array(rm.r_clamp))
     cvar = spec.cell**2 / 12
-    c = np.sqrt(0.5)
-    offsets = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (c, c), (c, -c), (-c, c), (-c, -c)]
+    offsets = [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]
     for k in range(spec.nz):
         for i in range(spec.ny):
             for j in range(spec.nx):

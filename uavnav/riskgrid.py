@@ -67,7 +67,7 @@ class RiskMapConfig:
     snapshot_every : float
         Seconds of log time between snapshots in ``riskmap.mcap`` (0: final only).
     footprint : bool
-        Sensor model at 9 points of the cell's image footprint (else the centre pixel).
+        Sensor model at 5 points of the cell's image footprint (else the centre pixel).
     footprint_rank : int
         The footprint's ``footprint_rank``-th largest sensor-model value is the cell's
         (1, 2 or 3; :class:`~uavnav.riskmap.RiskMap`).
@@ -86,7 +86,7 @@ class RiskMapConfig:
     z_margin: float = 20.0
     snapshot_every: float = 1.0
     footprint: bool = True
-    footprint_rank: int = 3
+    footprint_rank: int = 2
 
     def __post_init__(self):
         for name in ("p_clamp", "r_clamp"):

@@ -15,17 +15,18 @@ distance along the optical axis is compared with the measured depth at its proje
 ``s >> 0``: hidden behind it (p -> R_0, no change). σ² of ``s`` = depth variance at
 the pixel + camera position error along the ray + the cell's extent (c²/12).
 
-By default (``footprint=True``) the comparison is made at 9 points of the cell's image
-footprint widened by the lateral pose uncertainty (the centre and a ring of eight at
-√3·σ_lat, σ_lat² = c²/12 + the pose error across the ray) and the cell takes the
-*third largest* of the 9 values of (5) (``footprint_rank``). A cell is occupied if any
+By default (``footprint=True``) the comparison is made at 5 points of the cell's image
+footprint widened by the lateral pose uncertainty (the centre and ±√3·σ_lat along both
+image axes, σ_lat² = c²/12 + the pose error across the ray) and the cell takes the
+*second largest* of the 5 values of (5) (``footprint_rank``). A cell is occupied if any
 part of it holds a surface, so the rays through it combine as an "or", not an average:
 averaging let the background seen past a thin tree or a building's edge outvote the
-rays that hit it (a cell at a silhouette edge averaged to about its prior). The third
-largest rather than the largest, so that a pixel or two of foreground depth bled across
-an occlusion edge cannot mark the free cell beside an obstacle (with the largest or the
-second largest the false alarms next to obstacles double). ``footprint=False`` is the
-paper's centre pixel.
+rays that hit it (a cell at a silhouette edge averaged to about its prior). The second
+largest rather than the largest, so that one pixel of foreground depth bled across an
+occlusion edge cannot mark the free cell beside an obstacle. Measured against the
+average of the same 5 values (``benchmarks/bench_riskmap.py``): +5 to +8 points of
+detection at the same false-alarm rate. ``footprint=False`` is the paper's centre
+pixel.
 The kernel is compiled with numba and runs the altitude layers of the frustum block in
 parallel (``numba.set_num_threads`` sets the threads; the per-cell work does not
 vectorise well in numpy: a numpy twin of the centre method, ``engine="numpy"``, is kept
@@ -172,11 +173,10 @@ def _sigmoid(l):
 
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
 FOOTPRINT_MIN_USED = 3  # footprint samples with usable depth needed to update a cell
-# footprint samples (unit radius = √3 σ_lateral): the centre and a ring of eight points,
-# on both image axes and the diagonals
-_D = math.sqrt(0.5)
-DU = np.array([0.0, 1.0, -1.0, 0.0, 0.0, _D, _D, -_D, -_D])
-DV = np.array([0.0, 0.0, 0.0, 1.0, -1.0, _D, -_D, _D, -_D])
+# footprint samples: the centre and four points at ±√3 σ_lateral on the image axes (the
+# unscented points of the projection's 2D distribution)
+DU = np.array([0.0, 1.0, -1.0, 0.0, 0.0])
+DV = np.array([0.0, 0.0, 0.0, 1.0, -1.0])
 
 
 @nb.njit(cache=True, inline="always")
@@ -680,17 +680,17 @@ class RiskMap:
     rel_sigma_max : float
         ... or whose σ exceeds this fraction of the measured depth (plus one cell).
     footprint : bool
-        True (default): compare the cell with the depth at 9 points of its image
-        footprint widened by the lateral pose uncertainty (the centre and a ring of 8
-        at √3·σ_lat: on both image axes and the diagonals) and take the
-        ``footprint_rank``-th largest of the 9 sensor-model values (at least
-        ``FOOTPRINT_MIN_USED`` of them with usable depth). False: the paper's centre
-        pixel only, the lateral pose error then counted as depth error.
+        True (default): compare the cell with the depth at 5 points of its image
+        footprint widened by the lateral pose uncertainty (the centre and ±√3·σ_lat
+        along both image axes: the unscented points of the projection's distribution)
+        and take the ``footprint_rank``-th largest of the 5 sensor-model values (at
+        least ``FOOTPRINT_MIN_USED`` of them with usable depth). False: the paper's
+        centre pixel only, the lateral pose error then counted as depth error.
     footprint_rank : {1, 2, 3}
         Which order statistic of the footprint's values is the cell's p: 1 the largest
-        (the cell is as occupied as its most occupied ray), 2 the second largest, 3
-        (default) the third: three rays must agree, so a pixel or two of foreground depth
-        bled across an occlusion edge cannot mark the free cell beside an obstacle.
+        (the cell is as occupied as its most occupied ray), 2 (default) the second
+        largest (two rays must agree: one pixel of foreground depth bled across an
+        occlusion edge cannot mark the free cell beside an obstacle), 3 the third.
     engine : {"numba", "numpy"}
         The compiled per-cell kernel (default) or the vectorised numpy twin of the
         centre-pixel method (same result to float32 rounding; about 8x slower).
@@ -709,7 +709,7 @@ class RiskMap:
         sigma_max: float = 4.0,
         rel_sigma_max: float = 0.15,
         footprint: bool = True,
-        footprint_rank: int = 3,
+        footprint_rank: int = 2,
         engine: str = "numba",
     ):
         if engine not in ("numba", "numpy"):
