@@ -6,6 +6,8 @@ into
 * the uavnav risk map (:class:`uavnav.riskmap.RiskMap`: sensor model (5), law (4), DEM prior),
   with the grid and prior ``uavnav build-riskmap`` builds (:func:`uavnav.riskgrid.build_riskmap`;
   ``--route`` sizes it on the route's corridor, as the command's ``--route``);
+* its twin with the footprint's sensor-model values averaged instead of ranked
+  (``--footprint-rank 0``, the previous default; "uav-mean"; ``--no-mean`` skips it);
 * OctoMap (``octomap-python``, ``OcTree.insertPointCloud``: ray casting, hit/miss 0.7/0.4,
   clamping 0.12/0.97) at the same cell size, its voxel lattice aligned with the grid,
 
@@ -37,6 +39,9 @@ Depth inputs (``--depth``):
 Poses (``--pose``): ``odom`` (default) — the map update uses the pose the pipeline uses
 (the log's odometry conditioned as in ``build-riskmap``, mapped to the CRS) and its
 covariance; ``true`` — the true pose.
+
+Speed: wall and CPU time of ``RiskMap.update`` per frame; the kernel runs the grid's layers
+on ``--threads`` threads (default all cores; ``--threads 1`` for the one-core figure).
 
 Run:  .venv/bin/python benchmarks/bench_riskmap.py samples/flight.mcap [more.mcap ...] [--route route.geojson]
 """
@@ -275,6 +280,12 @@ def run_flight(log_path: Path, args) -> dict:
     good = np.all(np.isfinite(T_use.reshape(n, -1)), axis=1)
 
     rm = cli_riskmap(log_path, truth, args)
+    # the same map with the footprint's values averaged (the previous default), same depth maps
+    rm_mean = None
+    if getattr(args, "mean", False) and rm.footprint:
+        import argparse as _ap
+
+        rm_mean = cli_riskmap(log_path, truth, _ap.Namespace(**{**vars(args), "footprint_rank": 0}))
     spec = rm.spec
     t0 = time.perf_counter()
     terr, obst = truth.occupancy(spec)
@@ -336,10 +347,12 @@ def run_flight(log_path: Path, args) -> dict:
         if pr_used is not None:
             in_frustum[pr_used[0]] = True
         ps = 0.0 if cov is None else cov[i]
-        t0, c0 = time.perf_counter(), time.thread_time()  # the kernel runs in this thread only
+        t0, c0 = time.perf_counter(), time.process_time()  # CPU of all the kernel's threads
         rm.update(depth, var, K, T_use[i], ps)
         t_update.append(time.perf_counter() - t0)
-        c_update.append(time.thread_time() - c0)
+        c_update.append(time.process_time() - c0)
+        if rm_mean is not None:
+            rm_mean.update(depth, var, K, T_use[i], ps)
         if octo is not None:
             sig = np.sqrt(var)
             usable = (
@@ -361,6 +374,8 @@ def run_flight(log_path: Path, args) -> dict:
         "pose": args.pose,
     }
     maps = {"uavnav": R}
+    if rm_mean is not None:
+        maps["uav-mean"] = rm_mean.probability().ravel()
     if octo is not None:
         t0 = time.perf_counter()
         maps["octomap"] = octo.probability().ravel()
@@ -418,6 +433,9 @@ def run_flight(log_path: Path, args) -> dict:
         **({"octomap": maps["octomap"]} if "octomap" in maps else {}),
     }
     tu = np.array(t_update)
+    import numba
+
+    res["threads"] = numba.get_num_threads()
     res["uavnav_update_ms_mean"] = 1e3 * tu.mean()
     res["uavnav_update_ms_median"] = 1e3 * np.median(tu)
     res["uavnav_frames_per_s"] = 1.0 / tu.mean()
@@ -464,7 +482,15 @@ def main(argv=None) -> int:
     ap.add_argument("--footprint-rank", type=int, default=RiskMapConfig.footprint_rank,
                     help="as build-riskmap --footprint-rank")
     ap.add_argument("--cache", default=None, help="directory to cache the rendered true depth maps in")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="threads of the map-update kernel (numba; default: all cores)")
+    ap.add_argument("--no-mean", dest="mean", action="store_false",
+                    help="skip the twin map with the footprint's values averaged (--footprint-rank 0)")
     args = ap.parse_args(argv)
+    if args.threads is not None:
+        import numba
+
+        numba.set_num_threads(args.threads)
     for log in args.logs:
         if not log.exists():
             print(f"skip {log}: not found (run `make samples`)", file=sys.stderr)
@@ -481,7 +507,7 @@ def main(argv=None) -> int:
                 f"(>= 3 frames), {r['n_free_cells_seen3' + tag]} free (>= 3), "
                 f"{r['n_free_cells_seen1' + tag]} free (>= 1)"
             )
-            for name in ("uavnav", "octomap"):
+            for name in ("uavnav", "uav-mean", "octomap"):
                 if f"{name}_detection{tag}" in r:
                     print(
                         f"    {name:8s} detection {100 * r[f'{name}_detection{tag}']:6.2f} %   false alarms "
@@ -505,7 +531,8 @@ def main(argv=None) -> int:
             f"({r['uavnav_update_ms_median']:.2f} median) = {r['uavnav_frames_per_s']:.0f} frames/s; "
             f"CPU {r['uavnav_update_cpu_ms_mean']:.2f} ms/frame = "
             f"{r['uavnav_cpu_frames_per_s']:.0f} frames/s "
-            f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
+            f"({r['threads']} kernel thread(s); load average {os.getloadavg()[0]:.1f} "
+            f"on {os.cpu_count()} cores)"
         )
         if "octomap_insert_ms_mean" in r:
             line += (

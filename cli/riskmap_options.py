@@ -138,12 +138,12 @@ _OPTIONS = [
     ),
     click.option(
         "--footprint-rank",
-        type=click.IntRange(1, 3),
+        type=click.IntRange(0, 3),
         default=RiskMapConfig.footprint_rank,
         show_default=True,
         help="With --footprint: the cell takes the RANK-th largest of its 5 sensor-model values "
         "(1: its most occupied ray; 2: two rays must agree, so one pixel of foreground depth "
-        "bled across an occlusion edge cannot mark a free cell).",
+        "bled across an occlusion edge cannot mark a free cell; 0: their weighted mean).",
     ),
     click.option(
         "--snapshot-every",

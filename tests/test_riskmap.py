@@ -384,8 +384,8 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
                 var_lat = cvar + 0.5 * (np.trace(P) - along) + 0.5 * (np.trace(A) * r2 - pc @ A @ pc)
                 a_px = np.sqrt(3 * var_lat) * K[0, 0] / pc[2]
                 r0 = rm.prior[k, i, j]
-                ps, n_hidden = [], 0
-                for du, dv in offsets:
+                ps, used, n_hidden = [], [], 0
+                for q, (du, dv) in enumerate(offsets):
                     ui, vi = int(np.floor(uc + a_px * du + 0.5)), int(np.floor(vc + a_px * dv + 0.5))
                     if not (0 <= ui < w and 0 <= vi < h):
                         continue
@@ -401,9 +401,14 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
                     s = pc[2] - d
                     n_hidden += s > 6 * np.sqrt(sig**2 + rm.xi**2)
                     ps.append(float(sensor_model(s, sig, rm.xi, r0)))
+                    used.append(q)
                 if len(ps) < 3 or n_hidden == len(ps):
                     continue
-                p = np.clip(sorted(ps)[-rm.footprint_rank], *rm.p_clamp)
+                if rm.footprint_rank == 0:  # the weighted mean: centre 1/3, the others 1/6
+                    p = np.average(ps, weights=[1 / 3 if q == 0 else 1 / 6 for q in used])
+                else:
+                    p = sorted(ps)[-rm.footprint_rank]
+                p = np.clip(p, *rm.p_clamp)
                 l0 = logit(r0)
                 l[k, i, j] = np.clip(l[k, i, j] + logit(p) - l0, min(lmin, l0), max(lmax, l0))
     return l
@@ -423,7 +428,7 @@ def test_footprint_mode_matches_per_cell_brute_force():
     st = rm.update(depth, var, K_TEST, T, pose_sigma=cov)
     assert st.cells_changed > 500
     np.testing.assert_allclose(rm.logodds, ref, atol=2e-4)
-    for rank in (1, 3):  # the other order statistics
+    for rank in (0, 1, 3):  # the weighted mean and the other order statistics
         rm = RiskMap(spec, prior, xi=2.5, max_range=60.0, footprint=True, footprint_rank=rank)
         ref = brute_force_footprint(rm, depth, var, K_TEST, T, cov)
         rm.update(depth, var, K_TEST, T, pose_sigma=cov)

@@ -70,7 +70,7 @@ class RiskMapConfig:
         Sensor model at 5 points of the cell's image footprint (else the centre pixel).
     footprint_rank : int
         The footprint's ``footprint_rank``-th largest sensor-model value is the cell's
-        (1, 2 or 3; :class:`~uavnav.riskmap.RiskMap`).
+        (1, 2 or 3; 0: their weighted mean; :class:`~uavnav.riskmap.RiskMap`).
     """
 
     cell: float = 2.0
@@ -107,7 +107,7 @@ class RiskMapConfig:
             ("sigma_max", self.sigma_max is None or self.sigma_max > 0, "must be > 0 m"),
             ("z_margin", self.z_margin >= 0, "must be >= 0 m"),
             ("snapshot_every", self.snapshot_every >= 0, "must be >= 0 s"),
-            ("footprint_rank", self.footprint_rank in (1, 2, 3), "must be 1, 2 or 3"),
+            ("footprint_rank", self.footprint_rank in (0, 1, 2, 3), "must be 0, 1, 2 or 3"),
         )
         for name, ok, reason in checks:
             if not ok:

@@ -281,138 +281,150 @@ def _update_kernel(
     n_meas = 0
     n_changed = 0
     xi2 = xi * xi
-    for k in nb.prange(k0, k1):
+    nk = k1 - k0
+    # rows (k, i) in parallel, interleaved over the layers so that each thread's share
+    # holds low (mostly hidden) and high (mostly free) layers alike
+    for r in nb.prange(nk * (i1 - i0)):
+        k = k0 + r % nk
+        i = i0 + r // nk
         dz = zb + (k + 0.5) * cell - t[2]
-        for i in range(i0, i1):
-            dy = north - (i + 0.5) * cell - t[1]
-            dx0 = west + 0.5 * cell - t[0]  # x of column 0
-            # camera coordinates along the row: c(j) = a + b*j
-            ax = Rt[0, 0] * dx0 + Rt[0, 1] * dy + Rt[0, 2] * dz
-            ay = Rt[1, 0] * dx0 + Rt[1, 1] * dy + Rt[1, 2] * dz
-            az = Rt[2, 0] * dx0 + Rt[2, 1] * dy + Rt[2, 2] * dz
-            bx = Rt[0, 0] * cell
-            by = Rt[1, 0] * cell
-            bz = Rt[2, 0] * cell
-            lo, hi = j0, j1
-            lo, hi = _interval(az - min_range, bz, lo, hi)
-            lo, hi = _interval(far - az, -bz, lo, hi)
-            # -0.5 <= u < w - 0.5 and -0.5 <= v < h - 0.5, multiplied by z > 0
-            lo, hi = _interval(
-                fx * ax + sk * ay + (cx + 0.5) * az, fx * bx + sk * by + (cx + 0.5) * bz, lo, hi
-            )
-            lo, hi = _interval(
-                (w - 0.5 - cx) * az - fx * ax - sk * ay, (w - 0.5 - cx) * bz - fx * bx - sk * by, lo, hi
-            )
-            lo, hi = _interval(fy * ay + (cy + 0.5) * az, fy * by + (cy + 0.5) * bz, lo, hi)
-            lo, hi = _interval((h - 0.5 - cy) * az - fy * ay, (h - 0.5 - cy) * bz - fy * by, lo, hi)
-            for j in range(lo, hi):
-                zc = az + bz * j
-                if not (zc > min_range and zc < far):
-                    continue
-                xc = ax + bx * j
-                yc = ay + by * j
-                iz = 1.0 / zc
-                ui = int(math.floor((fx * xc + sk * yc) * iz + cx + 0.5))
-                vi = int(math.floor(fy * yc * iz + cy + 0.5))
-                if ui < 0 or ui >= w or vi < 0 or vi >= h:
-                    continue
-                n_view += 1
-                # variance of s along the ray (cell extent + position error on the ray) and of
-                # the lateral position of the cell centre (cell extent + pose error across it)
-                var_al = cell_var + const_var
-                var_lat = cell_var
-                if use_pose:
-                    r2 = xc * xc + yc * yc + zc * zc
-                    qp = _quad(pos_cov_cam, xc, yc, zc) / r2
-                    var_al += qp
-                    var_lat += 0.5 * (pos_trace - qp) + 0.5 * (
-                        ang_trace * r2 - _quad(ang_cov_cam, xc, yc, zc)
-                    )
-                if n_samples == 1:
-                    # the paper's centre sample only: the lateral pose error becomes a depth error
-                    var_al += (var_lat - cell_var) * lat_to_depth
-                    a_px = 0.0
+        dy = north - (i + 0.5) * cell - t[1]
+        dx0 = west + 0.5 * cell - t[0]  # x of column 0
+        # camera coordinates along the row: c(j) = a + b*j
+        ax = Rt[0, 0] * dx0 + Rt[0, 1] * dy + Rt[0, 2] * dz
+        ay = Rt[1, 0] * dx0 + Rt[1, 1] * dy + Rt[1, 2] * dz
+        az = Rt[2, 0] * dx0 + Rt[2, 1] * dy + Rt[2, 2] * dz
+        bx = Rt[0, 0] * cell
+        by = Rt[1, 0] * cell
+        bz = Rt[2, 0] * cell
+        lo, hi = j0, j1
+        lo, hi = _interval(az - min_range, bz, lo, hi)
+        lo, hi = _interval(far - az, -bz, lo, hi)
+        # -0.5 <= u < w - 0.5 and -0.5 <= v < h - 0.5, multiplied by z > 0
+        lo, hi = _interval(
+            fx * ax + sk * ay + (cx + 0.5) * az, fx * bx + sk * by + (cx + 0.5) * bz, lo, hi
+        )
+        lo, hi = _interval(
+            (w - 0.5 - cx) * az - fx * ax - sk * ay, (w - 0.5 - cx) * bz - fx * bx - sk * by, lo, hi
+        )
+        lo, hi = _interval(fy * ay + (cy + 0.5) * az, fy * by + (cy + 0.5) * bz, lo, hi)
+        lo, hi = _interval((h - 0.5 - cy) * az - fy * ay, (h - 0.5 - cy) * bz - fy * by, lo, hi)
+        for j in range(lo, hi):
+            zc = az + bz * j
+            if not (zc > min_range and zc < far):
+                continue
+            xc = ax + bx * j
+            yc = ay + by * j
+            iz = 1.0 / zc
+            ui = int(math.floor((fx * xc + sk * yc) * iz + cx + 0.5))
+            vi = int(math.floor(fy * yc * iz + cy + 0.5))
+            if ui < 0 or ui >= w or vi < 0 or vi >= h:
+                continue
+            n_view += 1
+            # variance of s along the ray (cell extent + position error on the ray) and of
+            # the lateral position of the cell centre (cell extent + pose error across it)
+            var_al = cell_var + const_var
+            var_lat = cell_var
+            if use_pose:
+                r2 = xc * xc + yc * yc + zc * zc
+                qp = _quad(pos_cov_cam, xc, yc, zc) / r2
+                var_al += qp
+                var_lat += 0.5 * (pos_trace - qp) + 0.5 * (
+                    ang_trace * r2 - _quad(ang_cov_cam, xc, yc, zc)
+                )
+            if n_samples == 1:
+                # the paper's centre sample only: the lateral pose error becomes a depth error
+                var_al += (var_lat - cell_var) * lat_to_depth
+                a_px = 0.0
+            else:
+                a_px = math.sqrt(3.0 * var_lat) * fx * iz
+            uc = (fx * xc + sk * yc) * iz + cx
+            vc = fy * yc * iz + cy
+            r0 = prior[k, i, j]
+            # the three largest sample values, t1 >= t2 >= t3, and the weighted mean
+            psum = 0.0
+            wsum = 0.0
+            t1 = -1.0
+            t2 = -1.0
+            t3 = -1.0
+            seen = False
+            n_used = 0
+            n_hidden = 0
+            for q in range(n_samples):
+                if q == 0:
+                    uq, vq = ui, vi
                 else:
-                    a_px = math.sqrt(3.0 * var_lat) * fx * iz
-                uc = (fx * xc + sk * yc) * iz + cx
-                vc = fy * yc * iz + cy
-                r0 = prior[k, i, j]
-                # the three largest sample values, t1 >= t2 >= t3
-                t1 = -1.0
-                t2 = -1.0
-                t3 = -1.0
-                seen = False
-                n_used = 0
-                n_hidden = 0
-                for q in range(n_samples):
-                    if q == 0:
-                        uq, vq = ui, vi
-                    else:
-                        uq = int(math.floor(uc + a_px * DU[q] + 0.5))
-                        vq = int(math.floor(vc + a_px * DV[q] + 0.5))
-                        if uq < 0 or uq >= w or vq < 0 or vq >= h:
-                            continue
-                    d = depth[vq, uq]
-                    dv = var[vq, uq]
-                    if not (d > 0.0) or not math.isfinite(dv):
+                    uq = int(math.floor(uc + a_px * DU[q] + 0.5))
+                    vq = int(math.floor(vc + a_px * DV[q] + 0.5))
+                    if uq < 0 or uq >= w or vq < 0 or vq >= h:
                         continue
-                    s2 = dv + var_al
-                    # σ tests on squares: the square roots are only needed inside the band
-                    if s2 > sigma_max2:
-                        continue
-                    lim = rel_sigma_max * (d if math.isfinite(d) else max_range) + cell
-                    if s2 > lim * lim:
-                        continue
-                    s = zc - d
-                    q2 = s2 + xi2
-                    n_used += 1
-                    if s * s < 9.0 * q2 or s < 0.0:
-                        seen = True
-                    if s > 0.0 and s * s > 36.0 * q2:
-                        p = r0  # hidden deep behind the surface
-                        n_hidden += 1
-                    elif s < 0.0 and (s * s > 64.0 * q2 or s * s * xi2 > 36.0 * s2 * q2):
-                        # far in front of it: both Φ arguments of (5) below -6, p < 1e-9
-                        p = 0.0
-                    else:
-                        p = _sensor_model_scalar(s, math.sqrt(s2), xi, r0)
-                    if p > t1:
-                        t3 = t2
-                        t2 = t1
-                        t1 = p
-                    elif p > t2:
-                        t3 = t2
-                        t2 = p
-                    elif p > t3:
-                        t3 = p
-                if n_used < min_used:
-                    continue  # not enough usable depth around the projection
-                n_meas += 1
-                if n_hidden == n_used:
-                    continue  # every sample hidden: no information
+                d = depth[vq, uq]
+                dv = var[vq, uq]
+                if not (d > 0.0) or not math.isfinite(dv):
+                    continue
+                s2 = dv + var_al
+                # σ tests on squares: the square roots are only needed inside the band
+                if s2 > sigma_max2:
+                    continue
+                lim = rel_sigma_max * (d if math.isfinite(d) else max_range) + cell
+                if s2 > lim * lim:
+                    continue
+                s = zc - d
+                q2 = s2 + xi2
+                n_used += 1
+                if s * s < 9.0 * q2 or s < 0.0:
+                    seen = True
+                if s > 0.0 and s * s > 36.0 * q2:
+                    p = r0  # hidden deep behind the surface
+                    n_hidden += 1
+                elif s < 0.0 and (s * s > 64.0 * q2 or s * s * xi2 > 36.0 * s2 * q2):
+                    # far in front of it: both Φ arguments of (5) below -6, p < 1e-9
+                    p = 0.0
+                else:
+                    p = _sensor_model_scalar(s, math.sqrt(s2), xi, r0)
+                wq = 1.0 / 3.0 if q == 0 else (2.0 / 3.0) / (n_samples - 1)
+                psum += wq * p
+                wsum += wq
+                if p > t1:
+                    t3 = t2
+                    t2 = t1
+                    t1 = p
+                elif p > t2:
+                    t3 = t2
+                    t2 = p
+                elif p > t3:
+                    t3 = p
+            if n_used < min_used:
+                continue  # not enough usable depth around the projection
+            n_meas += 1
+            if n_hidden == n_used:
+                continue  # every sample hidden: no information
+            if rank == 0:
+                p = psum / wsum  # the weighted mean (5) marginalised over the footprint
+            else:
                 # the rank-th largest value: "at least `rank` rays through the cell say so"
                 p = t1 if rank == 1 else (t2 if rank == 2 else t3)
-                if p <= pmin:
-                    lp = lpmin  # the common case (free space): no logarithm
-                elif p >= pmax:
-                    lp = lpmax
-                else:
-                    lp = math.log(p) - math.log1p(-p)
-                lc0 = l0[k, i, j]
-                lold = logodds[k, i, j]
-                lnew = lold + lp - lc0
-                lo_c = lmin if lmin < lc0 else lc0
-                hi_c = lmax if lmax > lc0 else lc0
-                if lnew < lo_c:
-                    lnew = lo_c
-                elif lnew > hi_c:
-                    lnew = hi_c
-                logodds[k, i, j] = lnew
-                changed = abs(lnew - lold) > 1e-3
-                if changed:
-                    n_changed += 1
-                if (seen or changed) and obs[k, i, j] < 65535:
-                    obs[k, i, j] += 1
+            if p <= pmin:
+                lp = lpmin  # the common case (free space): no logarithm
+            elif p >= pmax:
+                lp = lpmax
+            else:
+                lp = math.log(p) - math.log1p(-p)
+            lc0 = l0[k, i, j]
+            lold = logodds[k, i, j]
+            lnew = lold + lp - lc0
+            lo_c = lmin if lmin < lc0 else lc0
+            hi_c = lmax if lmax > lc0 else lc0
+            if lnew < lo_c:
+                lnew = lo_c
+            elif lnew > hi_c:
+                lnew = hi_c
+            logodds[k, i, j] = lnew
+            changed = abs(lnew - lold) > 1e-3
+            if changed:
+                n_changed += 1
+            if (seen or changed) and obs[k, i, j] < 65535:
+                obs[k, i, j] += 1
     return n_view, n_meas, n_changed
 
 
@@ -686,8 +698,10 @@ class RiskMap:
         and take the ``footprint_rank``-th largest of the 5 sensor-model values (at
         least ``FOOTPRINT_MIN_USED`` of them with usable depth). False: the paper's
         centre pixel only, the lateral pose error then counted as depth error.
-    footprint_rank : {1, 2, 3}
-        Which order statistic of the footprint's values is the cell's p: 1 the largest
+    footprint_rank : {0, 1, 2, 3}
+        0: the cell's p is the weighted mean of the footprint's values (centre 1/3, the
+        others 1/6: (5) marginalised over where the cell projects; kept for comparison).
+        Else which order statistic of the footprint's values is the cell's p: 1 the largest
         (the cell is as occupied as its most occupied ray), 2 (default) the second
         largest (two rays must agree: one pixel of foreground depth bled across an
         occlusion edge cannot mark the free cell beside an obstacle), 3 the third.
@@ -716,8 +730,8 @@ class RiskMap:
             raise ValueError(f"engine must be 'numba' or 'numpy', got {engine!r}")
         self.engine = engine
         self.footprint = bool(footprint)
-        if footprint_rank not in (1, 2, 3):
-            raise InputError(f"footprint rank must be 1, 2 or 3, got {footprint_rank}")
+        if footprint_rank not in (0, 1, 2, 3):
+            raise InputError(f"footprint rank must be 0, 1, 2 or 3, got {footprint_rank}")
         self.footprint_rank = int(footprint_rank)
         if self.footprint and engine != "numba":
             raise ValueError("the numpy engine implements the centre-pixel method only: pass footprint=False")
