@@ -123,9 +123,9 @@ def test_riskmap_against_truth(pipeline_out):
     assert obst.sum() > 100 and free.sum() > 10000
     # Regression guards on the whole chain with estimated depth and odometry poses (the
     # issue's targets, 90 % / 1 %, are reported by benchmarks/bench_riskmap.py; measured
-    # here at 91.7 % / 0.82 %). A broken sensor model or update fails these by far.
-    assert np.mean(rm.risk[obst] > 0.8) > 0.85
-    assert np.mean(rm.risk[free] > 0.8) < 0.015
+    # here at 95.1 % / 0.48 %). A broken sensor model or update fails these by far.
+    assert np.mean(rm.risk[obst] > 0.8) > 0.88
+    assert np.mean(rm.risk[free] > 0.8) < 0.01
     # Cells never in view keep their prior; the DEM prior marks cells under the terrain.
     assert np.mean(rm.prior[terrain > 0.99] > 0.8) > 0.99
     unseen = (through == 0) & (surface == 0)
