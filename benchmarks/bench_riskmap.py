@@ -15,7 +15,8 @@ and both are scored at the same grid against ``Truth.occupancy``:
 
 * **detection**: true obstacle cells (obstacle fraction >= 0.5; terrain excluded) that
   were in view, unoccluded and within range in >= 3 frames (from the TRUE depth and
-  pose), fraction ending with R > 0.8;
+  pose), fraction ending with R > 0.8 (also given for the cells >= 90 % filled alone:
+  the half-filled cells at obstacle boundaries are the hard ones);
 * **false alarms**: true free cells (no terrain, no obstacle in the cell) in view in
   >= 3 frames, fraction ending with R > 0.8 (also given for >= 1 frame);
 * **unseen**: cells never inside any frustum keep their prior exactly; cells inside
@@ -391,8 +392,11 @@ def run_flight(log_path: Path, args) -> dict:
         res[f"n_obstacle_cells_seen3{tag}"] = int(det_set.sum())
         res[f"n_free_cells_seen3{tag}"] = int(fa3.sum())
         res[f"n_free_cells_seen1{tag}"] = int(fa1.sum())
+        full = det_set & (obst.ravel() >= 0.9)  # cells at least 90 % filled (not boundary cells)
+        res[f"n_obstacle_cells_full{tag}"] = int(full.sum())
         for name, m in maps.items():
             res[f"{name}_detection{tag}"] = frac(m, det_set)
+            res[f"{name}_detection_full{tag}"] = frac(m, full)
             res[f"{name}_false_alarm3{tag}"] = frac(m, fa3)
             res[f"{name}_false_alarm1{tag}"] = frac(m, fa1)
         if "octomap" in maps and fa3.any() and det_set.any():
@@ -512,7 +516,9 @@ def main(argv=None) -> int:
                     print(
                         f"    {name:8s} detection {100 * r[f'{name}_detection{tag}']:6.2f} %   false alarms "
                         f"{100 * r[f'{name}_false_alarm3{tag}']:5.2f} % (>=3 views), "
-                        f"{100 * r[f'{name}_false_alarm1{tag}']:5.2f} % (>=1 view)"
+                        f"{100 * r[f'{name}_false_alarm1{tag}']:5.2f} % (>=1 view); "
+                        f"detection of the {r['n_obstacle_cells_full' + tag]} cells >= 90 % filled "
+                        f"{100 * r[f'{name}_detection_full{tag}']:.1f} %"
                     )
             if f"octomap_matched_threshold{tag}" in r:
                 print(
