@@ -40,6 +40,9 @@ def simulate(name: str, *extra: str) -> Path:
     return out
 
 
+DEPTH_PARAMS: dict = {}  # --depth-param overrides of uavnav.depth.DEFAULTS
+
+
 def open_pipeline(log_path, smoothing: float = 2.0):
     """Open a log through the CLI's own code path (:mod:`uavnav.vision`).
 
@@ -51,7 +54,7 @@ def open_pipeline(log_path, smoothing: float = 2.0):
 
     log = open_log(log_path)
     setup = prepare_vision(log, geoid_offset=0.0, odom_smoothing=smoothing)
-    return log, DepthPipeline(log, setup), setup.motion_sigma
+    return log, DepthPipeline(log, setup, **DEPTH_PARAMS), setup.motion_sigma
 
 
 def truth_index(truth, stamp):
@@ -204,7 +207,13 @@ def bench_process(flight_dir, max_frames=None):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter flights")
+    ap.add_argument("--depth-param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a uavnav.depth.DEFAULTS override, e.g. warp_interpolation=cubic (repeatable)")
     args = ap.parse_args()
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_riskmap import depth_param
+
+    DEPTH_PARAMS.update(depth_param(t) for t in args.depth_param)
     cv2.setNumThreads(1)
     sys.path.insert(0, str(ROOT))
     flights = []

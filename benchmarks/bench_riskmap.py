@@ -35,7 +35,8 @@ Depth inputs (``--depth``):
   no depth on the sky; reported variance = (σ_ρ d̂²)²;
 * ``estimated`` — part 1's depth on the logged images through the same library code path
   as ``uavnav build-riskmap`` (:mod:`uavnav.vision`: twist-fused odometry, dead-reckoned
-  frame-to-frame motion, estimated motion sigma).
+  frame-to-frame motion, estimated motion sigma); ``--depth-param KEY=VALUE`` overrides
+  one of :data:`uavnav.depth.DEFAULTS` (e.g. ``warp_interpolation=cubic``).
 
 Poses (``--pose``): ``odom`` (default) — the map update uses the pose the pipeline uses
 (the log's odometry conditioned as in ``build-riskmap``, mapped to the CRS) and its
@@ -102,14 +103,15 @@ class EstimatedDepth:
     sigma), exactly as ``uavnav build-riskmap`` runs them; frames in the log's order.
     """
 
-    def __init__(self, log_path: Path, n: int, truth: Truth, odom_smoothing: float = 2.0):
+    def __init__(self, log_path: Path, n: int, truth: Truth, odom_smoothing: float = 2.0,
+                 depth_params: dict | None = None):
         from uavnav.mcaplog import open_log
         from uavnav.vision import DepthPipeline, prepare_vision
 
         self._log = open_log(log_path)
         self.setup = prepare_vision(self._log, crs=truth.crs, geoid_offset=truth.geoid_offset,
                                     odom_smoothing=odom_smoothing)
-        self.pipeline = DepthPipeline(self._log, self.setup)
+        self.pipeline = DepthPipeline(self._log, self.setup, **(depth_params or {}))
         self._frames = self.pipeline.frames(max_frames=n)
 
     def next(self):
@@ -303,7 +305,8 @@ def run_flight(log_path: Path, args) -> dict:
     in_frustum = np.zeros(np.prod(spec.shape), bool)
     min_s = np.full(np.prod(spec.shape), np.inf, np.float32)  # least depth behind the true surface
     rng = np.random.default_rng(args.seed)
-    est = EstimatedDepth(log_path, n, truth, args.odom_smoothing) if args.depth == "estimated" else None
+    est = (EstimatedDepth(log_path, n, truth, args.odom_smoothing, getattr(args, "depth_param", None))
+           if args.depth == "estimated" else None)
     t_update, c_update = [], []
     diag = np.sqrt(3) / 2 * spec.cell
     cache = None
@@ -452,10 +455,26 @@ def run_flight(log_path: Path, args) -> dict:
     return res
 
 
+def depth_param(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` -> (key, value), the value parsed as a Python literal when it is one."""
+    import ast
+
+    key, sep, val = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, ast.literal_eval(val)
+    except (ValueError, SyntaxError):
+        return key, val
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("logs", nargs="*", type=Path, default=[Path("samples/flight.mcap")])
     ap.add_argument("--depth", choices=["noisy", "estimated"], default="estimated")
+    ap.add_argument("--depth-param", type=depth_param, action="append", default=None, metavar="KEY=VALUE",
+                    help="a uavnav.depth.DEFAULTS override for --depth estimated, e.g. "
+                         "warp_interpolation=cubic (repeatable)")
     ap.add_argument("--pose", choices=["odom", "true"], default="odom")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--cell", type=float, default=2.0)
@@ -491,6 +510,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-mean", dest="mean", action="store_false",
                     help="skip the twin map with the footprint's values averaged (--footprint-rank 0)")
     args = ap.parse_args(argv)
+    args.depth_param = dict(args.depth_param or [])
     if args.threads is not None:
         import numba
 

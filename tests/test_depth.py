@@ -99,25 +99,42 @@ def _plane_images(Z0, t_cam, W=240, H=180, f=220.0, seed=0, noise=1.0, n=2):
     return imgs, poses, K
 
 
-@pytest.mark.parametrize("t_cam", [(0.6, 0.0, 0.0), (0.3, 0.2, 0.8)])
-def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
+def _pair_errors(t_cam, noise, **params):
     Z0 = 30.0
-    imgs, poses, K = _plane_images(Z0, t_cam, n=2, noise=2.0)  # the noise the model assumes
-    # var_scale 1: the sandwich variance itself (the default inflation is for the correlated
-    # errors of real sequences, which this ideal pair does not have)
+    imgs, poses, K = _plane_images(Z0, t_cam, n=2, noise=noise)
     est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1,
-                         var_scale=1.0)
+                         **params)
     est.update(imgs[0], poses[0])
     res = est.update(imgs[1], poses[1])
     Zt = Z0 - poses[1][2, 3]
     ok = np.isfinite(res.depth)
+    return res, ok, (res.depth[ok] - Zt) / Zt, Zt
+
+
+@pytest.mark.parametrize("t_cam", [(0.6, 0.0, 0.0), (0.3, 0.2, 0.8)])
+def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
+    # 2 DN: the noise the model assumes. var_scale 1: the sandwich variance itself (the
+    # default inflation is for the correlated errors of real sequences, which this ideal
+    # pair does not have)
+    res, ok, err, Zt = _pair_errors(t_cam, 2.0, var_scale=1.0)
     assert ok.mean() > 0.5
-    err = (res.depth[ok] - Zt) / Zt
     assert abs(np.median(err)) < 0.005      # unbiased
     assert np.median(np.abs(err)) < 0.04    # one image pair, 2 DN noise, 4-5 px of parallax
     # measurement variance is calibrated: |error| < 2 sigma for about 95 % of pixels
     cal = np.mean(np.abs(res.rho[ok] - 1 / Zt) < 2 * np.sqrt(res.var_rho[ok]))
     assert 0.92 < cal < 0.985
+
+
+@pytest.mark.parametrize("t_cam", [(0.3, 0.2, 0.8), (0.45, 0.1, 0.3)])
+def test_bicubic_warp_beats_bilinear_on_mixed_sub_pixel_motion(t_cam):
+    # the option's purpose: where the parallax's sub-pixel phase varies over the image
+    # (measured on these pairs: median |error| 1.62 % / 1.37 % bilinear, 1.30 % / 1.20 %
+    # bicubic). With one phase everywhere it is biased (see DEFAULTS), hence not the default.
+    errs = {i: np.median(np.abs(_pair_errors(t_cam, 0.5, warp_interpolation=i)[2]))
+            for i in ("linear", "cubic")}
+    assert errs["cubic"] < 0.92 * errs["linear"]
+    with pytest.raises(ValueError, match="warp_interpolation"):
+        DepthEstimator(np.eye(3), 8, 8, warp_interpolation="nearest")
 
 
 def test_edge_variance_covers_a_depth_step_and_ignores_slopes_and_noise():

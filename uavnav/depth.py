@@ -51,6 +51,7 @@ from .pyramid import Level, build_pyramid, coarse_to_fine
 
 _K5 = np.array([1, 4, 6, 4, 1], np.float32) / 16.0  # Simoncelli's binomial window
 _K5SQ = _K5 * _K5
+_INTERPOLATION = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
 
 
 # --------------------------------------------------------------------------- motion field
@@ -345,11 +346,15 @@ class DirectSolver:
         n_iter = p["iterations"][min(lev.index, len(p["iterations"]) - 1)]
         final = lev.index == 0
         s1, s2 = np.float32(p["sigma1"]), np.float32(p["sigma2"])
+        interp = _INTERPOLATION[p["warp_interpolation"]]
         for it in range(n_iter):
             u0, v0, gx, gy = self._warp(lev, geo, rho)
-            W = cv2.remap(stack0, u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                          borderValue=(np.nan, np.nan, np.nan))
-            r = W[..., 0] - I1
+            # border replicated and out-of-image samples masked: a bicubic support would
+            # widen the invalid border with NaN border values (coverage -25 % near the
+            # image bottom on the long benchmark flight)
+            W = cv2.remap(stack0, u0, v0, interp, borderMode=cv2.BORDER_REPLICATE)
+            inside = (u0 >= 0) & (u0 <= I1.shape[1] - 1) & (v0 >= 0) & (v0 <= I1.shape[0] - 1)
+            r = np.where(inside, W[..., 0] - I1, np.float32(np.nan))
             wgx, wgy = W[..., 1], W[..., 2]
             J = wgx * (lev.K[0, 0] * gx) + wgy * (lev.K[1, 1] * gy)
             n = simoncelli_noise(wgx * wgx + wgy * wgy, s1, s2)
@@ -445,6 +450,12 @@ DEFAULTS = dict(
     edge_radius=4,         # px (full resolution): neighbourhood of the occlusion-edge term
     edge_scale=0.5,        # sigma_rho >= edge_scale * (max - min of rho in that neighbourhood)
     edge_min_jump=0.2,     # ... where max - min exceeds this fraction of max (a discontinuity)
+    warp_interpolation="linear",  # resampling of the reference image and its gradients in
+                                  # the Gauss-Newton warps: "linear" or "cubic" (OpenCV's,
+                                  # Keys a = -0.75). Cubic measured on the benchmark flights:
+                                  # -10 to -18 % depth error at 40-120 m, but on an ideal pair
+                                  # with one sub-pixel phase everywhere (lateral motion) a
+                                  # +-0.9 % bias (linear +-0.3 %): not the default yet
     reference_lag=2,       # measure against the image this many frames back (the filter
                            # still predicts frame to frame): twice the parallax for far
                            # pixels, at no extra cost (1: consecutive frames)
@@ -468,6 +479,8 @@ class DepthEstimator:
         unknown = set(params) - set(DEFAULTS)
         if unknown:
             raise ValueError(f"unknown DepthEstimator parameters: {sorted(unknown)}")
+        if params.get("warp_interpolation", DEFAULTS["warp_interpolation"]) not in _INTERPOLATION:
+            raise ValueError(f"warp_interpolation must be one of {sorted(_INTERPOLATION)}")
         self.K = np.asarray(K, float)
         if self.K.shape != (3, 3) or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
             raise ValueError("K must be a (3, 3) intrinsic matrix with positive focal lengths")
