@@ -126,15 +126,23 @@ def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
 
 
 @pytest.mark.parametrize("t_cam", [(0.3, 0.2, 0.8), (0.45, 0.1, 0.3)])
-def test_bicubic_warp_beats_bilinear_on_mixed_sub_pixel_motion(t_cam):
-    # the option's purpose: where the parallax's sub-pixel phase varies over the image
-    # (measured on these pairs: median |error| 1.62 % / 1.37 % bilinear, 1.30 % / 1.20 %
-    # bicubic). With one phase everywhere it is biased (see DEFAULTS), hence not the default.
+def test_lanczos_warp_beats_bilinear_on_sub_pixel_motion(t_cam):
+    # bilinear resampling pulls sub-pixel positions towards the pixel grid (measured on these
+    # pairs: median |error| 1.58 % / 1.37 % bilinear, 0.93 % / 0.82 % Lanczos at the finest level)
     errs = {i: np.median(np.abs(_pair_errors(t_cam, 0.5, warp_interpolation=i)[2]))
-            for i in ("linear", "cubic")}
-    assert errs["cubic"] < 0.92 * errs["linear"]
+            for i in ("linear", "lanczos")}
+    assert errs["lanczos"] < 0.75 * errs["linear"]
     with pytest.raises(ValueError, match="warp_interpolation"):
         DepthEstimator(np.eye(3), 8, 8, warp_interpolation="nearest")
+
+
+@pytest.mark.parametrize("baseline", [0.5, 0.6, 0.65, 0.7])
+def test_lanczos_warp_is_unbiased_at_a_single_sub_pixel_phase(baseline):
+    # lateral motion past a plane: the same parallax (3.7-5.1 px) and so the same sub-pixel
+    # phase at every pixel, the case where a resampling kernel's phase error shows as a bias
+    # (measured: Lanczos <= 0.20 %, bilinear <= 0.30 %, OpenCV's bicubic up to 0.82 %)
+    err = _pair_errors((baseline, 0.0, 0.0), 1.0, warp_interpolation="lanczos")[2]
+    assert abs(np.median(err)) < 0.004
 
 
 def test_edge_variance_covers_a_depth_step_and_ignores_slopes_and_noise():

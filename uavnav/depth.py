@@ -10,8 +10,9 @@ optical flow modified to recover depth", Kalman-filtered over frames. Implemente
    pixel. :func:`direct_inverse_depth` is the differential form of REFERENCE 2
    (rho_hat = -sum w (s.t)(E_t + v.omega) / sum w (s.t)^2). :func:`solve_level` is its
    finite-motion form used by the estimator: the reference image is warped with the full
-   rigid motion and the current rho, and the correction is solved by windowed weighted
-   least squares on the linearised residual r + J (rho - rho_c), with
+   rigid motion and the current rho (Lanczos resampling at the finest level), and the
+   correction is solved by windowed weighted least squares on the linearised residual
+   r + J (rho - rho_c), with
    J = grad I . d x/d rho (which tends to (A t) . grad I for small motion).
    Noise per pixel: Simoncelli et al. (1991) n = sigma1 |grad I|^2 + sigma2.
 3. **Coarse to fine** (:mod:`uavnav.pyramid`): Gaussian pyramid, warp by the current
@@ -51,7 +52,7 @@ from .pyramid import Level, build_pyramid, coarse_to_fine
 
 _K5 = np.array([1, 4, 6, 4, 1], np.float32) / 16.0  # Simoncelli's binomial window
 _K5SQ = _K5 * _K5
-_INTERPOLATION = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
+_INTERPOLATION = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "lanczos": cv2.INTER_LANCZOS4}
 
 
 # --------------------------------------------------------------------------- motion field
@@ -346,7 +347,9 @@ class DirectSolver:
         n_iter = p["iterations"][min(lev.index, len(p["iterations"]) - 1)]
         final = lev.index == 0
         s1, s2 = np.float32(p["sigma1"]), np.float32(p["sigma2"])
-        interp = _INTERPOLATION[p["warp_interpolation"]]
+        # the finest level makes the measurement; coarser levels only initialise it
+        # (bilinear there: same error on both benchmark flights, a fifth of the cost)
+        interp = _INTERPOLATION[p["warp_interpolation"]] if final else cv2.INTER_LINEAR
         for it in range(n_iter):
             u0, v0, gx, gy = self._warp(lev, geo, rho)
             # border replicated and out-of-image samples masked: a bicubic support would
@@ -450,12 +453,13 @@ DEFAULTS = dict(
     edge_radius=4,         # px (full resolution): neighbourhood of the occlusion-edge term
     edge_scale=0.5,        # sigma_rho >= edge_scale * (max - min of rho in that neighbourhood)
     edge_min_jump=0.2,     # ... where max - min exceeds this fraction of max (a discontinuity)
-    warp_interpolation="linear",  # resampling of the reference image and its gradients in
-                                  # the Gauss-Newton warps: "linear" or "cubic" (OpenCV's,
-                                  # Keys a = -0.75). Cubic measured on the benchmark flights:
-                                  # -10 to -18 % depth error at 40-120 m, but on an ideal pair
-                                  # with one sub-pixel phase everywhere (lateral motion) a
-                                  # +-0.9 % bias (linear +-0.3 %): not the default yet
+    warp_interpolation="lanczos",  # resampling of the reference image and its gradients at
+                                   # the finest level: "lanczos" (8x8), "cubic" or "linear".
+                                   # Bilinear pulls sub-pixel positions towards the pixel grid,
+                                   # a fixed-pattern error that fusion does not average out:
+                                   # Lanczos measured -10 to -15 % depth error at 40-120 m on
+                                   # the benchmark flights; OpenCV's cubic (Keys a = -0.75) as
+                                   # good there but biased +-0.9 % on a single sub-pixel phase
     reference_lag=2,       # measure against the image this many frames back (the filter
                            # still predicts frame to frame): twice the parallax for far
                            # pixels, at no extra cost (1: consecutive frames)
