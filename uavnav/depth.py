@@ -432,9 +432,10 @@ DEFAULTS = dict(
     iterations=(1, 2, 2, 3),  # Gauss-Newton iterations per level, finest first
     sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
     sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
-    var_scale=3.0,         # correlated residuals (interpolation, pyramid blur, the error
+    var_scale=2.5,         # correlated residuals (interpolation, pyramid blur, the error
                            # floor that a longer baseline does not shrink); set on simulator
-                           # truth for a 2-sigma calibration >= 92 % with reference_lag 2
+                           # truth for a 2-sigma calibration >= 92 % (benchmarks/bench_depth.py:
+                           # 92.6 % / 92.9 % with reference_lag 2 and Lanczos resampling)
     damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
     min_information=1e-9,  # minimum window information (1/rho^2 units)
     depth_min=2.0,         # m; rho_max = 1/depth_min
