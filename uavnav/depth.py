@@ -352,9 +352,9 @@ class DirectSolver:
         interp = _INTERPOLATION[p["warp_interpolation"]] if final else cv2.INTER_LINEAR
         for it in range(n_iter):
             u0, v0, gx, gy = self._warp(lev, geo, rho)
-            # border replicated and out-of-image samples masked: a bicubic support would
-            # widen the invalid border with NaN border values (coverage -25 % near the
-            # image bottom on the long benchmark flight)
+            # border replicated and out-of-image samples masked: with NaN border values a
+            # wide kernel (cubic 4x4, Lanczos 8x8) would widen the invalid border (bicubic:
+            # coverage -25 % near the image bottom on the long benchmark flight)
             W = cv2.remap(stack0, u0, v0, interp, borderMode=cv2.BORDER_REPLICATE)
             inside = (u0 >= 0) & (u0 <= I1.shape[1] - 1) & (v0 >= 0) & (v0 <= I1.shape[0] - 1)
             r = np.where(inside, W[..., 0] - I1, np.float32(np.nan))
