@@ -128,7 +128,7 @@ def test_estimator_recovers_known_inverse_depth_on_translating_texture(t_cam):
 @pytest.mark.parametrize("t_cam", [(0.3, 0.2, 0.8), (0.45, 0.1, 0.3)])
 def test_lanczos_warp_beats_bilinear_on_sub_pixel_motion(t_cam):
     # bilinear resampling pulls sub-pixel positions towards the pixel grid (measured on these
-    # pairs: median |error| 1.58 % / 1.37 % bilinear, 0.93 % / 0.82 % Lanczos at the finest level)
+    # pairs: median |error| 1.59 % / 1.37 % bilinear, 1.00 % / 0.88 % Lanczos at the finest level)
     errs = {i: np.median(np.abs(_pair_errors(t_cam, 0.5, warp_interpolation=i)[2]))
             for i in ("linear", "lanczos")}
     assert errs["lanczos"] < 0.75 * errs["linear"]
@@ -140,7 +140,7 @@ def test_lanczos_warp_beats_bilinear_on_sub_pixel_motion(t_cam):
 def test_lanczos_warp_is_unbiased_at_a_single_sub_pixel_phase(baseline):
     # lateral motion past a plane: the same parallax (3.7-5.1 px) and so the same sub-pixel
     # phase at every pixel, the case where a resampling kernel's phase error shows as a bias
-    # (measured: Lanczos <= 0.20 %, bilinear <= 0.30 %, OpenCV's bicubic up to 0.82 %)
+    # (measured: Lanczos <= 0.26 %, bilinear <= 0.30 %, OpenCV's bicubic up to 0.82 %)
     err = _pair_errors((baseline, 0.0, 0.0), 1.0, warp_interpolation="lanczos")[2]
     assert abs(np.median(err)) < 0.004
 
@@ -282,3 +282,32 @@ def test_reference_lag_doubles_the_baseline_of_each_measurement():
         assert abs(np.median(meas[lag][0][ok]) * Z0 - 1) < 0.01
     ratio = np.median(meas[2][1][ok]) / np.median(meas[1][1][ok])
     assert 0.15 < ratio < 0.4
+
+
+def test_compiled_predict_matches_its_numpy_twin():
+    """The numba splat + resample (_predict) against the vectorised numpy version."""
+    Z0 = 30.0
+    imgs, poses, K = _plane_images(Z0, (0.3, 0.1, 0.6), n=3, noise=1.0)
+    est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1)
+    for img, T in zip(imgs[:2], poses[:2], strict=True):
+        est.update(img, T)
+    rng = np.random.default_rng(5)
+    rho, p, a, b = est._state
+    # a depth step and holes, so the z-buffer, the hole fill and the 5 % test all act
+    rho = rho.copy()
+    rho[:, : rho.shape[1] // 3] *= 2.5
+    rho[rng.random(rho.shape) < 0.02] = np.nan
+    est._state = (rho, p, a, b)
+    T_p = np.linalg.inv(poses[2]) @ poses[1]
+    new = est._predict(T_p[:3, :3], T_p[:3, 3])
+    old = est._predict_numpy(T_p[:3, :3], T_p[:3, 3])
+    # the bilinear weights of the resampling are exact in the kernel and quantised to 1/32
+    # in OpenCV's remap, which on this noisy state moves rho by a median 0.014 % and p by
+    # 0.15 % (measured); a geometric error would move most pixels by far more
+    for name, n, o in zip(("rho", "p", "a", "b"), new, old, strict=True):
+        assert np.array_equal(np.isfinite(n), np.isfinite(o)), name
+        fin = np.isfinite(o)
+        rel = np.abs(n[fin] - o[fin]) / np.maximum(np.abs(o[fin]), 1e-12)
+        assert np.median(rel) < (1e-3 if name == "rho" else 1e-2), name
+        assert np.mean(rel > 0.05) < 0.01, name
+    assert np.array_equal(new[2], old[2]) and np.array_equal(new[3], old[3])  # the counts

@@ -20,7 +20,8 @@ optical flow modified to recover depth", Kalman-filtered over frames. Implemente
    the Kalman prediction or, where there is none, by a short plane sweep.
 4. **Kalman filter over frames** (Matthies, Kanade, Szeliski 1989) on rho per pixel:
    predict by forward-warping the previous map with the known motion
-   (rho' = rho / (r3.x + rho T_z)), variance through d rho'/d rho, inflated; update with
+   (rho' = rho / (r3.x + rho T_z); z-buffered splat and exact resampling, compiled with
+   numba), variance through d rho'/d rho, inflated; update with
    the new measurement (:func:`kalman_update`). The measurement compares the current
    image with the one ``reference_lag`` frames back (default 2), not the previous one:
    far pixels, with a fraction of a pixel of parallax per frame in forward flight, get
@@ -46,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba as nb
 import numpy as np
 
 from .pyramid import Level, build_pyramid, coarse_to_fine
@@ -350,15 +352,22 @@ class DirectSolver:
         # the finest level makes the measurement; coarser levels only initialise it
         # (bilinear there: same error on both benchmark flights, a fifth of the cost)
         interp = _INTERPOLATION[p["warp_interpolation"]] if final else cv2.INTER_LINEAR
+        grads0 = cv2.merge([gx0, gy0]) if interp != cv2.INTER_LINEAR else None
         for it in range(n_iter):
             u0, v0, gx, gy = self._warp(lev, geo, rho)
             # border replicated and out-of-image samples masked: with NaN border values a
             # wide kernel (cubic 4x4, Lanczos 8x8) would widen the invalid border (bicubic:
             # coverage -25 % near the image bottom on the long benchmark flight)
-            W = cv2.remap(stack0, u0, v0, interp, borderMode=cv2.BORDER_REPLICATE)
             inside = (u0 >= 0) & (u0 <= I1.shape[1] - 1) & (v0 >= 0) & (v0 <= I1.shape[0] - 1)
-            r = np.where(inside, W[..., 0] - I1, np.float32(np.nan))
-            wgx, wgy = W[..., 1], W[..., 2]
+            if interp == cv2.INTER_LINEAR:
+                W = cv2.remap(stack0, u0, v0, interp, borderMode=cv2.BORDER_REPLICATE)
+                w0, wgx, wgy = W[..., 0], W[..., 1], W[..., 2]
+            else:  # the wide kernel on the intensity (the residual), bilinear gradients (J):
+                # same accuracy on the benchmark flights at 40 % of the cost
+                w0 = cv2.remap(lev.image0, u0, v0, interp, borderMode=cv2.BORDER_REPLICATE)
+                G = cv2.remap(grads0, u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                wgx, wgy = G[..., 0], G[..., 1]
+            r = np.where(inside, w0 - I1, np.float32(np.nan))
             J = wgx * (lev.K[0, 0] * gx) + wgy * (lev.K[1, 1] * gy)
             n = simoncelli_noise(wgx * wgx + wgy * wgy, s1, s2)
             ok = np.isfinite(r) & np.isfinite(J)
@@ -406,6 +415,149 @@ class DirectSolver:
         return rho
 
 
+@nb.njit(cache=True, error_model="numpy")  # float division without ZeroDivisionError checks
+def _splat_kernel(rho, p, a, b, x, y, R, T, fx, fy, cx, cy, process_var, process_noise):
+    """Forward warp of the filter state with a z-buffer (the nearest surface wins).
+
+    One pass over the source pixels (the z-buffer keeps, per target pixel, the source of
+    largest rho quantised to 1e-5 1/m, ties to the larger source index), then the
+    one-pixel holes of magnification get the source of their 3x3 neighbour of largest
+    key. Returns the predicted (rho, p, a, b) (NaN / 0 where nothing lands) and the hole
+    mask. The twin in numpy is :meth:`DepthEstimator._predict_numpy` (tests).
+    """
+    H, W = rho.shape
+    n = H * W
+    best = np.full(n, -1.0)  # key = quantised rho * 2^21 + source index, as float64
+    r1 = np.empty(n, np.float32)
+    jc = np.empty(n, np.float32)
+    for v in range(H):
+        for u in range(W):
+            r = rho[v, u]
+            pv = p[v, u]
+            if not (np.isfinite(r) and r > 0 and np.isfinite(pv)):
+                continue
+            xx = x[v, u]
+            yy = y[v, u]
+            r3x = R[2, 0] * xx + R[2, 1] * yy + R[2, 2]
+            Xz = r3x + r * T[2]
+            if not Xz > 1e-6:
+                continue
+            Xx = R[0, 0] * xx + R[0, 1] * yy + R[0, 2] + r * T[0]
+            Xy = R[1, 0] * xx + R[1, 1] * yy + R[1, 2] + r * T[1]
+            u1 = np.rint(fx * Xx / Xz + cx)
+            v1 = np.rint(fy * Xy / Xz + cy)
+            rr = np.float32(r / Xz)
+            if not (u1 >= 0 and u1 < W and v1 >= 0 and v1 < H and rr > 0):
+                continue
+            src = v * W + u
+            r1[src] = rr
+            jc[src] = np.float32(r3x / (Xz * Xz))
+            key = np.floor(min(rr, 1e3) * 1e5) * 2.0**21 + src
+            tgt = int(v1) * W + int(u1)
+            if key > best[tgt]:
+                best[tgt] = key
+    rho_p = np.full((H, W), np.nan, np.float32)
+    p_p = np.full((H, W), np.nan, np.float32)
+    a_p = np.zeros((H, W), np.float32)
+    b_p = np.zeros((H, W), np.float32)
+    holes = np.zeros((H, W), np.bool_)
+    for v in range(H):
+        for u in range(W):
+            key = best[v * W + u]
+            if key < 0:
+                for dv in range(-1, 2):
+                    for du in range(-1, 2):
+                        vv = v + dv
+                        uu = u + du
+                        if 0 <= vv < H and 0 <= uu < W and best[vv * W + uu] > key:
+                            key = best[vv * W + uu]
+                if key < 0:
+                    continue
+                holes[v, u] = True
+            src = int(key % 2.0**21)
+            sv = src // W
+            su = src - sv * W
+            rr = r1[src]
+            jj = jc[src]
+            rho_p[v, u] = rr
+            pn = np.float32(process_noise) * rr
+            p_p[v, u] = jj * jj * p[sv, su] * np.float32(1.0 + process_var) + pn * pn
+            a_p[v, u] = a[sv, su]
+            b_p[v, u] = b[sv, su]
+    return rho_p, p_p, a_p, b_p, holes
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _resample_kernel(rho, p, rho_p, p_p, a_p, holes, x, y, R, T, fx, fy, cx, cy,
+                     process_var, process_noise, hole_sigma):
+    """Resample the previous state at the exact source of each splatted pixel.
+
+    See :meth:`DepthEstimator._refine_prediction`: bilinear samples of the previous
+    (rho, p) (zero outside the image, NaN read as zero), pushed through the MKS predict;
+    kept where they agree with the z-buffered value within 5 % (or in holes).
+    """
+    H, W = rho.shape
+    bx = R[0, 0] * T[0] + R[1, 0] * T[1] + R[2, 0] * T[2]
+    by = R[0, 1] * T[0] + R[1, 1] * T[1] + R[2, 1] * T[2]
+    bz = R[0, 2] * T[0] + R[1, 2] * T[1] + R[2, 2] * T[2]
+    rho_n = np.empty((H, W), np.float32)
+    p_n = np.empty((H, W), np.float32)
+    a_n = np.empty((H, W), np.float32)
+    for v in range(H):
+        for u in range(W):
+            rp = rho_p[v, u]
+            pp = p_p[v, u]
+            hole = holes[v, u]
+            rn = rp
+            pnew = pp
+            if np.isfinite(rp):
+                xx = x[v, u]
+                yy = y[v, u]
+                ax = R[0, 0] * xx + R[1, 0] * yy + R[2, 0] - rp * bx
+                ay = R[0, 1] * xx + R[1, 1] * yy + R[2, 1] - rp * by
+                az = R[0, 2] * xx + R[1, 2] * yy + R[2, 2] - rp * bz
+                x0 = ax / az
+                y0 = ay / az
+                u0 = fx * x0 + cx
+                v0 = fy * y0 + cy
+                if np.isfinite(u0) and np.isfinite(v0) and u0 > -1 and u0 < W and v0 > -1 and v0 < H:
+                    i0 = int(np.floor(u0))
+                    j0 = int(np.floor(v0))
+                    fu = u0 - i0
+                    fv = v0 - j0
+                    sr = 0.0
+                    sp = 0.0
+                    for dj in range(2):
+                        for di in range(2):
+                            ii = i0 + di
+                            jj = j0 + dj
+                            if 0 <= ii < W and 0 <= jj < H:
+                                wgt = (fu if di else 1.0 - fu) * (fv if dj else 1.0 - fv)
+                                r0 = rho[jj, ii]
+                                q0 = p[jj, ii]
+                                if np.isfinite(r0):
+                                    sr += wgt * r0
+                                if np.isfinite(q0):
+                                    sp += wgt * q0
+                    r3x = R[2, 0] * x0 + R[2, 1] * y0 + R[2, 2]
+                    den = r3x + sr * T[2]
+                    rb = sr / den
+                    jac = r3x / (den * den)
+                    if np.isfinite(rb) and sp > 0 and rb > 0 and (abs(rb - rp) < 0.05 * rp or hole):
+                        rn = rb
+                        pnb = process_noise * rb
+                        pnew = jac * jac * sp * (1.0 + process_var) + pnb * pnb
+            if hole:
+                hs = hole_sigma * rn
+                pnew = 4.0 * pnew + hs * hs
+                a_n[v, u] = min(a_p[v, u], 2.0)
+            else:
+                a_n[v, u] = a_p[v, u]
+            rho_n[v, u] = rn
+            p_n[v, u] = pnew
+    return rho_n, p_n, a_n
+
+
 # --------------------------------------------------------------------------- the estimator
 
 
@@ -432,10 +584,10 @@ DEFAULTS = dict(
     iterations=(1, 2, 2, 3),  # Gauss-Newton iterations per level, finest first
     sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
     sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
-    var_scale=2.5,         # correlated residuals (interpolation, pyramid blur, the error
+    var_scale=2.2,         # correlated residuals (interpolation, pyramid blur, the error
                            # floor that a longer baseline does not shrink); set on simulator
                            # truth for a 2-sigma calibration >= 92 % (benchmarks/bench_depth.py:
-                           # 92.6 % / 92.9 % with reference_lag 2 and Lanczos resampling)
+                           # 92.4 % / 92.8 % with reference_lag 2 and Lanczos resampling)
     damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
     min_information=1e-9,  # minimum window information (1/rho^2 units)
     depth_min=2.0,         # m; rho_max = 1/depth_min
@@ -454,13 +606,13 @@ DEFAULTS = dict(
     edge_radius=4,         # px (full resolution): neighbourhood of the occlusion-edge term
     edge_scale=0.5,        # sigma_rho >= edge_scale * (max - min of rho in that neighbourhood)
     edge_min_jump=0.2,     # ... where max - min exceeds this fraction of max (a discontinuity)
-    warp_interpolation="lanczos",  # resampling of the reference image and its gradients at
-                                   # the finest level: "lanczos" (8x8), "cubic" or "linear".
-                                   # Bilinear pulls sub-pixel positions towards the pixel grid,
-                                   # a fixed-pattern error that fusion does not average out:
-                                   # Lanczos measured -10 to -15 % depth error at 40-120 m on
-                                   # the benchmark flights; OpenCV's cubic (Keys a = -0.75) as
-                                   # good there but biased +-0.9 % on a single sub-pixel phase
+    warp_interpolation="lanczos",  # resampling of the reference image at the finest level
+                                   # (its gradients stay bilinear): "lanczos" (8x8), "cubic"
+                                   # or "linear". Bilinear pulls sub-pixel positions towards
+                                   # the pixel grid, a fixed-pattern error that fusion does not
+                                   # average out (Lanczos: -8 to -12 % depth error at 50-80 m
+                                   # on the benchmark flights); OpenCV's cubic (Keys a = -0.75)
+                                   # is biased +-0.9 % at a single sub-pixel phase
     reference_lag=2,       # measure against the image this many frames back (the filter
                            # still predicts frame to frame): twice the parallax for far
                            # pixels, at no extra cost (1: consecutive frames)
@@ -514,6 +666,21 @@ class DepthEstimator:
 
     def _predict(self, R, T):
         """MKS predict: forward-warp (z-buffered splat) the previous state to this frame."""
+        rho, p, a, b = self._state
+        fx, fy, cx, cy = self._fc
+        pq = self.params
+        rho_p, p_p, a_p, b_p, holes = _splat_kernel(
+            rho, p, a, b, self._x, self._y, np.ascontiguousarray(R, np.float64),
+            np.ascontiguousarray(T, np.float64), fx, fy, cx, cy,
+            float(pq["process_var"]), float(pq["process_noise"]))
+        rho_n, p_n, a_n = _resample_kernel(
+            rho, p, rho_p, p_p, a_p, holes, self._x, self._y, np.ascontiguousarray(R, np.float64),
+            np.ascontiguousarray(T, np.float64), fx, fy, cx, cy, float(pq["process_var"]),
+            float(pq["process_noise"]), float(pq["hole_sigma"]))
+        return rho_n, p_n, a_n, b_p
+
+    def _predict_numpy(self, R, T):
+        """The numpy twin of :meth:`_predict` (vectorised splat with ``np.maximum.at``)."""
         rho, p, a, b = self._state
         H, W = rho.shape
         x, y = self._x, self._y
