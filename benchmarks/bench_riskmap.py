@@ -104,14 +104,18 @@ class EstimatedDepth:
     """
 
     def __init__(self, log_path: Path, n: int, truth: Truth, odom_smoothing: float = 2.0,
-                 depth_params: dict | None = None):
+                 depth_params: dict | None = None, heading_window: float = 4.0,
+                 terrain_nav: bool = False):
         from uavnav.mcaplog import open_log
+        from uavnav.terrainnav import TerrainNavigator
         from uavnav.vision import DepthPipeline, prepare_vision
 
         self._log = open_log(log_path)
         self.setup = prepare_vision(self._log, crs=truth.crs, geoid_offset=truth.geoid_offset,
-                                    odom_smoothing=odom_smoothing)
-        self.pipeline = DepthPipeline(self._log, self.setup, **(depth_params or {}))
+                                    odom_smoothing=odom_smoothing, heading_window=heading_window)
+        # the DEM the flight was simulated on (what --dem gives build-riskmap)
+        nav = TerrainNavigator(truth.world.terrain) if terrain_nav else None
+        self.pipeline = DepthPipeline(self._log, self.setup, terrain=nav, **(depth_params or {}))
         self._frames = self.pipeline.frames(max_frames=n)
 
     def next(self):
@@ -214,7 +218,7 @@ class OctoMapBaseline:
 # ---------------------------------------------------------------------------------------
 
 
-def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0):
+def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0, heading_window: float = 4.0):
     """T_map_cam and pose covariance at the image stamps, as ``build-riskmap`` hands them to the map.
 
     The log's odometry conditioned like the CLI does (:func:`uavnav.vision.prepare_vision`:
@@ -225,7 +229,7 @@ def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0):
 
     with open_log(log_path) as log:
         setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,
-                               odom_smoothing=odom_smoothing)
+                               odom_smoothing=odom_smoothing, heading_window=heading_window)
         T, cov, _ok = camera_poses_map(log, setup.frame, truth.stamps)
     return T, cov
 
@@ -275,7 +279,7 @@ def run_flight(log_path: Path, args) -> dict:
     K, w, h = truth.K, truth.width, truth.height
     T_true = truth.T_map_cam[:n]
     if args.pose == "odom":
-        T_use, cov = odom_poses(log_path, truth, args.odom_smoothing)
+        T_use, cov = odom_poses(log_path, truth, args.odom_smoothing, args.heading_window)
         T_use = T_use[:n]
         cov = None if cov is None else cov[:n]
     else:
@@ -305,7 +309,8 @@ def run_flight(log_path: Path, args) -> dict:
     in_frustum = np.zeros(np.prod(spec.shape), bool)
     min_s = np.full(np.prod(spec.shape), np.inf, np.float32)  # least depth behind the true surface
     rng = np.random.default_rng(args.seed)
-    est = (EstimatedDepth(log_path, n, truth, args.odom_smoothing, getattr(args, "depth_param", None))
+    est = (EstimatedDepth(log_path, n, truth, args.odom_smoothing, getattr(args, "depth_param", None),
+                          args.heading_window, args.terrain_nav)
            if args.depth == "estimated" else None)
     t_update, c_update = [], []
     diag = np.sqrt(3) / 2 * spec.cell
@@ -493,6 +498,10 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma-rho", type=float, default=4e-4)
     ap.add_argument("--odom-smoothing", type=float, default=2.0,
                     help="as build-riskmap --odom-smoothing (s): pose/twist complementary filter")
+    ap.add_argument("--heading-window", type=float, default=4.0,
+                    help="odometry heading fitted to the IMU orientation over this window (s); 0 = off")
+    ap.add_argument("--terrain-nav", action="store_true",
+                    help="terrain-referenced position correction (build-riskmap --terrain-nav)")
     ap.add_argument("--p-min", type=float, default=0.02, help="lower clamp of the sensor model p")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-octomap", dest="octomap", action="store_false")

@@ -42,6 +42,19 @@ def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, ris
                                crs=crs, outdir=outdir, png=png)]
 
 
+def _terrain_navigator(dem, crs):
+    """The DEM as a TerrainNavigator in the map CRS (the DEM's own unless --route set another)."""
+    from uavnav.geo import as_crs
+    from uavnav.terrain import read_dem
+    from uavnav.terrainnav import TerrainNavigator
+
+    hf = read_dem(dem)
+    if crs is not None and as_crs(hf.crs) != as_crs(crs):
+        echo(f"warning: {dem}: DEM CRS differs from the map CRS {crs}; terrain navigation off")
+        return None
+    return TerrainNavigator(hf)
+
+
 @click.command("build-riskmap")
 @click.argument("log", type=click.Path(exists=True, dir_okay=True))
 @click.option("-o", "--output", "outdir", type=click.Path(file_okay=False), default=None,
@@ -56,8 +69,8 @@ def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, ris
               "foxglove.PoseInFrame): pose of base_link in ENU (REP 105 odom).")
 @click.option("--fix-topic", default=None, help="NavSatFix / foxglove.LocationFix topic (anchors "
               "the odometry when there is no origin topic).")
-@click.option("--imu-topic", default=None, help="Imu topic (listed only: orientation is taken "
-              "from the odometry).")
+@click.option("--imu-topic", default=None, help="Imu topic (sensor_msgs/Imu); its orientation "
+              "corrects the odometry's heading drift (--heading-window).")
 @click.option("--intrinsics", default=None, metavar="FX,FY,CX,CY[,K1,K2,P1,P2[,K3]]",
               help="Camera intrinsics in pixels (+ plumb_bob distortion), instead of CameraInfo.")
 @click.option("--camera-extrinsic", default=None, metavar="X,Y,Z,QX,QY,QZ,QW",
@@ -79,13 +92,22 @@ def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, ris
 @click.option("--motion-sigma", default=None, metavar="M,RAD",
               help="1-sigma error of the frame-to-frame camera motion (translation m, rotation "
                    "rad) used in the depth variance. Default: estimated from the odometry.")
+@click.option("--heading-window", type=click.FloatRange(min=0), default=4.0, show_default=True,
+              help="Window (s) over which the odometry's heading is fitted to the IMU's absolute "
+                   "orientation to remove its yaw drift (rad about the ENU up axis); 0 = off.")
+@click.option("--terrain-nav/--no-terrain-nav", default=False, show_default=True,
+              help="With --dem: register each depth map's ground points to the DEM and remove the "
+                   "odometry's position drift (m, map frame) from the poses the risk map and "
+                   "depth.mcap get. Worth it on long flights (drift of metres); on short ones "
+                   "the odometry is better than the registration. Needs an accurate DEM.")
 @click.option("--depth-min", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
               help="Nearest depth searched (m).")
 @riskmap_options
 @handle_errors
 def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_topic, fix_topic,
                   imu_topic, intrinsics, camera_extrinsic, geoid_offset, dem, route_path, png,
-                  max_frames, odom_smoothing, motion_sigma, depth_min, **options) -> None:
+                  max_frames, odom_smoothing, motion_sigma, heading_window, terrain_nav, depth_min,
+                  **options) -> None:
     """Depth with per-pixel variance from an MCAP flight log (ROS 2 or Foxglove protobuf).
 
     \b
@@ -121,13 +143,15 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
             echo(f"warning: {d}")
         cam = flog.camera  # raises "no image topic found; the log holds: ..." clearly
         setup = prepare_vision(flog, dem=dem, route_path=route_path, geoid_offset=geoid_offset,
-                               odom_smoothing=odom_smoothing, motion_sigma=ms)
+                               odom_smoothing=odom_smoothing, motion_sigma=ms,
+                               heading_window=heading_window)
         for w in setup.warnings:
             echo(f"warning: {w}")
         for n in setup.notes:
             echo(f"note: {n}")
         ms = setup.motion_sigma
-        pipe = DepthPipeline(flog, setup, depth_min=depth_min)
+        nav = _terrain_navigator(dem, setup.crs) if terrain_nav and dem else None
+        pipe = DepthPipeline(flog, setup, terrain=nav, depth_min=depth_min)
         est = pipe.estimator
         outdir = Path(outdir)
         outdir.mkdir(parents=True, exist_ok=True)
@@ -167,6 +191,13 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
              + f"; sinks {1e3 * t_sinks / len(covered):.1f} ms)")
         echo(f"pixels with a depth estimate: {100 * covered[-1]:.0f}% in the last frame, "
              f"{100 * float(np.median(covered)):.0f}% median; motion sigma {ms[0]:.3g} m, {ms[1]:.2g} rad")
+        fixes = pipe.terrain_fixes
+        if fixes:
+            n_up = sum(f.updated for f in fixes)
+            o, sg = fixes[-1].offset, fixes[-1].sigma
+            echo(f"terrain navigation: {n_up}/{len(fixes)} frames registered to the DEM; final "
+                 f"position correction E {o[0]:+.2f} N {o[1]:+.2f} U {o[2]:+.2f} m "
+                 f"(+-{sg[0]:.2f} {sg[1]:.2f} {sg[2]:.2f})")
         echo(f"wrote {outdir / 'depth.mcap'}" + (f" and {depth_png}" if depth_png else ""))
         for s in summaries[1:]:
             if isinstance(s, dict) and "cells_observed" in s:

@@ -169,3 +169,25 @@ def test_sample_flight_end_to_end(samples, tmp_path):
     ok = np.isfinite(Z) & np.isfinite(Zt)
     assert ok.mean() > 0.5
     assert np.median(np.abs(Z[ok] - Zt[ok]) / Zt[ok]) < 0.05
+
+
+def test_sample_flight_pose_corrections(samples, tmp_path):
+    """--terrain-nav registers the frames to the DEM and says so; the IMU heading fix is
+    on by default and noted; the written camera orientations follow the truth's heading."""
+    from scipy.spatial.transform import Rotation
+    from uavnav.truth import Truth
+
+    truth = Truth.load(samples / "flight.truth.npz")
+    res = run(samples / "flight.mcap", "-o", tmp_path / "o", "--dem", samples / "dem.tif",
+              "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "30", "--terrain-nav")
+    assert res.exit_code == 0, res.output
+    assert "heading drift removed with the IMU orientation" in res.output
+    assert "terrain navigation: 20/30 frames registered to the DEM" in res.output  # 1 s warm-up
+    topics, _ = read_depth_mcap(tmp_path / "o" / "depth.mcap")
+    q = np.array([[m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w]
+                  for _, m in topics["/depth/camera_pose"]])
+    dR = Rotation.from_quat(q).inv() * Rotation.from_matrix(truth.T_map_cam[:len(q), :3, :3])
+    assert np.max(np.linalg.norm(dR.as_rotvec(), axis=1)) < 4e-3  # rad
+    pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                    for _, m in topics["/depth/camera_pose"]])
+    assert np.max(np.linalg.norm(pos - truth.T_map_cam[:len(q), :3, 3], axis=1)) < 1.0

@@ -16,7 +16,8 @@ odom                    ``nav_msgs/msg/Odometry``, ``geometry_msgs/msg/PoseWithC
 fix                     ``sensor_msgs/msg/NavSatFix``, ``foxglove.LocationFix``
 origin                  ``geographic_msgs/msg/GeoPointStamped``, or a fix type on a topic
                         whose name ends in ``origin`` (MAVROS ``gp_origin`` style)
-imu                     ``sensor_msgs/msg/Imu`` (listed; orientation comes from odometry)
+imu                     ``sensor_msgs/msg/Imu`` (its orientation, when given, corrects the
+                        odometry's heading drift: :meth:`FlightLog.correct_heading`)
 tf                      ``tf2_msgs/msg/TFMessage``, ``foxglove.FrameTransform(s)``
 ======================  ================================================================
 
@@ -469,11 +470,13 @@ class FlightLog:
         state: dict = {}
         counts: dict[str, int] = {}
         dec = self._decoders()
-        small_roles = ("camera_info", "odom", "fix", "origin", "tf")
+        small_roles = ("camera_info", "odom", "fix", "origin", "tf", "imu")
         odom: dict[str, list] = {"t": [], "p": [], "q": [], "cov": [], "tw": [], "twcov": []}
         fixes: list[tuple[float, float, float, float]] = []
+        imu: list[tuple[float, float, float, float, float, float]] = []
         tfs: dict[tuple[str, str], np.ndarray] = {}
         self._camera_info = None
+        self._imu_frame = ""
         self._origin_geo = None
         self._odom_frames = ("", "")
         self._image_stamps: list[float] = []
@@ -511,6 +514,13 @@ class FlightLog:
             elif role == "fix":
                 if not hasattr(m, "status") or m.status.status >= 0:
                     fixes.append((t, m.longitude, m.latitude, m.altitude))
+            elif role == "imu":
+                oc = getattr(m, "orientation_covariance", None)
+                if oc is not None and len(oc) == 9 and oc[0] >= 0:  # -1: no orientation (REP 145)
+                    q = _quat(m.orientation)
+                    if np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-9:
+                        imu.append((t, *(q / np.linalg.norm(q)), float(oc[8])))
+                        self._imu_frame = m.header.frame_id.lstrip("/")
             elif role == "origin":
                 if self._origin_geo is None:
                     pos = getattr(m, "position", m)
@@ -566,6 +576,8 @@ class FlightLog:
             self._odom_twist = None
             self._twist_var = None
         self._fixes = np.asarray(fixes, dtype=float).reshape(-1, 4)
+        imu_a = np.asarray(imu, dtype=float).reshape(-1, 6)
+        self._imu = imu_a[np.argsort(imu_a[:, 0], kind="stable")] if imu_a.size else imu_a
         self._tfs = tfs
         self._scanned = True
 
@@ -873,6 +885,51 @@ class FlightLog:
             self._odom_q = qs / np.linalg.norm(qs, axis=1, keepdims=True)
         return True
 
+    def correct_heading(self, window: float = 4.0) -> dict | None:
+        """Remove the odometry's heading drift with the IMU's orientation (in place).
+
+        The logged odometry orientations are rotated about the ENU up axis by the slowly
+        varying offset between their heading and the AHRS's (:func:`uavnav.heading.heading_offset`,
+        a quadratic fit over ``window`` s), and the yaw variance of the pose covariance is
+        set to the fit's. The corrected orientations are what :meth:`pose_at` returns (the
+        map poses); :meth:`motion_pose_at` keeps the odometry's own, whose frame-to-frame
+        rotation is already good. Call after :meth:`fuse_twist`. The IMU frame is taken to
+        be the odometry's child frame unless the tf tree links the two (its rotation is
+        removed).
+
+        Returns the figures used (``sigma`` rad, ``max_offset`` rad, ``n_imu``) or None
+        when the log has no IMU orientation (odometry left as it is).
+        """
+        from .heading import apply_heading_offset, heading_offset
+
+        self._scan()
+        imu = self._imu
+        if imu.shape[0] < 8 or self._odom_t.size < 3:
+            return None
+        q_imu = imu[:, 1:5]
+        base = self._odom_frames[1].lstrip("/")
+        T_bi = self._tfs.get((base, self._imu_frame))
+        if T_bi is not None and self._imu_frame and self._imu_frame != base:
+            q_imu = (Rotation.from_quat(q_imu) * Rotation.from_matrix(T_bi[:3, :3]).inv()).as_quat()
+        stated = float(np.sqrt(np.median(imu[:, 5]))) if np.all(imu[:, 5] > 0) else None
+        try:
+            off, sigma = heading_offset(self._odom_t, self._odom_q, imu[:, 0], q_imu, window, stated)
+        except ValueError:
+            return None
+        ok = np.isfinite(off)
+        if not ok.any():
+            return None
+        # outside the IMU span, hold the nearest offset
+        off = np.interp(self._odom_t, self._odom_t[ok], off[ok])
+        self._odom_q_map = apply_heading_offset(self._odom_q, off)
+        if self._odom_cov is not None:
+            cov = self._odom_cov.astype(float)
+            cov[:, 5, :] = 0.0
+            cov[:, :, 5] = 0.0
+            cov[:, 5, 5] = sigma**2 + np.minimum(cov[:, 3, 3], cov[:, 4, 4])
+            self._odom_cov = cov.astype(np.float32)
+        return {"sigma": float(sigma), "max_offset": float(np.max(np.abs(off))), "n_imu": int(imu.shape[0])}
+
     def fuse_twist(self, tau: float = 1.0) -> dict | None:
         """Complementary filter of the odometry pose with its own twist (in place).
 
@@ -957,10 +1014,12 @@ class FlightLog:
         """Camera-independent T_dr_base (N, 4, 4) in a dead-reckoning frame, for relative motion.
 
         Positions integrated from the twist (after :meth:`fuse_twist`), orientation as in
-        :meth:`pose_at`. Only differences between nearby stamps are meaningful. Without
-        :meth:`fuse_twist` this is :meth:`pose_at`'s pose.
+        :meth:`pose_at` but without the heading correction (:meth:`correct_heading` fixes
+        the absolute heading for the map; the frame-to-frame rotation is the odometry's).
+        Only differences between nearby stamps are meaningful. Without :meth:`fuse_twist`
+        this is :meth:`pose_at`'s pose.
         """
-        T, _cov, _ok = self.pose_at(stamps)
+        T, _cov, _ok = self.pose_at(stamps, map_heading=False)
         if getattr(self, "_odom_p_dr", None) is None:
             return T
         t = np.atleast_1d(np.asarray(stamps, float))
@@ -968,11 +1027,12 @@ class FlightLog:
             T[:, i, 3] = np.interp(t, self._odom_t, self._odom_p_dr[:, i])
         return T
 
-    def pose_at(self, stamps) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    def pose_at(self, stamps, map_heading: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Interpolated odometry at ``stamps`` (s).
 
-        Returns T_enu_base (N, 4, 4), pose_cov (N, 6, 6) or None, and a boolean mask of
-        stamps inside the odometry span (poses outside are NaN).
+        With ``map_heading`` (default) the orientation carries :meth:`correct_heading`'s
+        correction when it was made. Returns T_enu_base (N, 4, 4), pose_cov (N, 6, 6) or
+        None, and a boolean mask of stamps inside the odometry span (poses outside are NaN).
         """
         self._scan()
         t = np.atleast_1d(np.asarray(stamps, float))
@@ -983,7 +1043,10 @@ class FlightLog:
         if ok.any():
             tt = t[ok]
             pos = np.stack([np.interp(tt, ot, self._odom_p[:, i]) for i in range(3)], axis=1)
-            rot = Slerp(ot, Rotation.from_quat(self._odom_q))(tt)
+            q = self._odom_q
+            if map_heading and getattr(self, "_odom_q_map", None) is not None:
+                q = self._odom_q_map
+            rot = Slerp(ot, Rotation.from_quat(q))(tt)
             T = np.tile(np.eye(4), (tt.size, 1, 1))
             T[:, :3, :3] = rot.as_matrix()
             T[:, :3, 3] = pos

@@ -177,7 +177,8 @@ class VisionSetup:
 def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None,
                    geoid_offset: float | None = None, crs: str | None = None,
                    odom_smoothing: float = 2.0,
-                   motion_sigma: tuple[float, float] | None = None) -> VisionSetup:
+                   motion_sigma: tuple[float, float] | None = None,
+                   heading_window: float = 4.0) -> VisionSetup:
     """Set a flight log up for depth estimation in the map frame, as ``build-riskmap`` does.
 
     Parameters
@@ -191,6 +192,9 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
         Time constant tau (s) of the pose/twist complementary filter; 0 = as logged.
     motion_sigma : (m, rad), optional
         Frame-to-frame motion error; default estimated from the odometry.
+    heading_window : float
+        Window (s) of the odometry heading-drift correction with the IMU's orientation
+        (:meth:`FlightLog.correct_heading`), for the map poses only; 0 = off.
 
     Returns
     -------
@@ -208,11 +212,17 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
     n_img = log.count_images()
     image_dt = (stamps[-1] - stamps[0]) / max(n_img - 1, 1) if n_img > 1 else 0.1
     ms_auto, note = prepare_odometry(log, odom_smoothing, image_dt)
+    notes = [note]
+    if heading_window > 0:
+        hd = log.correct_heading(heading_window)
+        if hd is not None:
+            notes.append(f"odometry heading drift removed with the IMU orientation (up to "
+                         f"{1e3 * hd['max_offset']:.1f} mrad; heading now +-{1e3 * hd['sigma']:.1f} mrad)")
     traj_map = frame.enu_to_map(pos_enu) if frame is not None else pos_enu
     return VisionSetup(frame=frame, crs=crs, route=route, motion_sigma=motion_sigma or ms_auto,
                        motion_sigma_auto=ms_auto, n_images=n_img, image_dt=float(image_dt),
                        trajectory_stamps=stamps, trajectory_map=traj_map, geoid_offset=geoid_offset,
-                       notes=[note], warnings=warnings)
+                       notes=notes, warnings=warnings)
 
 
 def camera_poses_map(log, frame: LocalFrame | None,
@@ -255,6 +265,9 @@ class DepthPipeline:
     log : uavnav.mcaplog.FlightLog
         Open log, set up by :func:`prepare_vision`.
     setup : VisionSetup
+    terrain : uavnav.terrainnav.TerrainNavigator, optional
+        Terrain-referenced correction of the odometry's position drift: each frame's
+        depth is registered to the DEM and the sinks get the corrected pose.
     **depth_params
         Extra :class:`~uavnav.depth.DepthEstimator` parameters (e.g. ``depth_min``);
         ``motion_sigma`` is the setup's.
@@ -268,7 +281,7 @@ class DepthPipeline:
         Fraction of pixels with a depth estimate, per frame.
     """
 
-    def __init__(self, log, setup: VisionSetup, **depth_params):
+    def __init__(self, log, setup: VisionSetup, terrain=None, **depth_params):
         from .depth import DepthEstimator
 
         self.log = log
@@ -277,6 +290,8 @@ class DepthPipeline:
         self.K = np.asarray(cam.K, float)
         self.estimator = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=setup.motion_sigma,
                                         **depth_params)
+        self.terrain = terrain
+        self.terrain_fixes: list = []
         self.sink_seconds = 0.0
         self.coverage: list[float] = []
 
@@ -285,7 +300,7 @@ class DepthPipeline:
 
         Depth uses the dead-reckoned frame-to-frame motion (``Frame.T_motion_cam``, or the
         pose when the log has none); the sinks get the map-frame pose of the conditioned
-        odometry and its covariance.
+        odometry and its covariance, corrected by ``terrain`` when given.
         """
         est = self.estimator
         frame = self.setup.frame
@@ -293,10 +308,15 @@ class DepthPipeline:
             T_motion = fr.T_motion_cam if fr.T_motion_cam is not None else fr.T_enu_cam
             res = est.update(fr.image, T_motion, fr.pose_cov)
             T_map_cam = enu_pose_to_map(frame, fr.T_enu_cam)
+            pose_cov = fr.pose_cov
+            if self.terrain is not None:
+                self.terrain_fixes.append(
+                    self.terrain.update(fr.stamp, res.depth, res.var, self.K, T_map_cam, pose_cov))
+                T_map_cam, pose_cov = self.terrain.correct(T_map_cam, pose_cov)
             ts = time.perf_counter()
             for s in sinks:
-                s.update(fr.stamp, res.depth, res.var, self.K, T_map_cam, fr.pose_cov)
+                s.update(fr.stamp, res.depth, res.var, self.K, T_map_cam, pose_cov)
             self.sink_seconds += time.perf_counter() - ts
             self.coverage.append(float(np.isfinite(res.depth).mean()))
             yield DepthFrame(fr.index, fr.stamp, fr.image, res.depth, res.var, self.K, T_map_cam,
-                             fr.pose_cov, T_motion, res)
+                             pose_cov, T_motion, res)

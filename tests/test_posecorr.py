@@ -1,0 +1,107 @@
+"""Pose corrections for the map: heading drift from the IMU (heading.py) and position drift
+from terrain registration to the DEM (terrainnav.py)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from uavnav.heading import apply_heading_offset, heading_offset
+from uavnav.terrainnav import TerrainNavigator
+from uavnav.truth import Truth
+
+SAMPLES = Path(__file__).resolve().parents[1] / "samples"
+
+
+def _yaw(q):
+    return Rotation.from_quat(q).as_euler("ZYX")[:, 0]
+
+
+def test_heading_offset_recovers_a_slow_drift_under_white_ahrs_noise():
+    rng = np.random.default_rng(3)
+    t_imu = np.arange(0.0, 40.0, 0.01)  # 100 Hz AHRS
+    t_od = np.arange(0.0, 40.0, 0.02)  # 50 Hz odometry
+    # true attitude: a turning flight with some roll and pitch
+    true = lambda t: Rotation.from_euler("ZYX", np.column_stack([0.3 * np.sin(0.1 * t), 0.05 + 0 * t,  # noqa: E731
+                                                                 0.1 * np.cos(0.2 * t)]))
+    drift = 0.02 * np.sin(2 * np.pi * t_od / 60.0) + 0.0005 * t_od  # up to ~30 mrad
+    e_od = Rotation.from_euler("ZYX", np.column_stack([drift + rng.normal(0, 0.002, t_od.size),
+                                                       rng.normal(0, 0.002, (t_od.size, 2))]))
+    e_imu = Rotation.from_euler("ZYX", np.column_stack([rng.normal(0, 0.01, t_imu.size),
+                                                        rng.normal(0, 0.003, (t_imu.size, 2))]))
+    q_od = (e_od * true(t_od)).as_quat()
+    q_imu = (e_imu * true(t_imu)).as_quat()
+    off, sigma = heading_offset(t_od, q_od, t_imu, q_imu, window=4.0)
+    err = off - drift
+    inner = (t_od > 3) & (t_od < 37)
+    # the white part of the odometry's yaw (2 mrad) stays; the drift (up to 40 mrad) goes
+    assert np.sqrt(np.mean(err[inner] ** 2)) < 1.0e-3
+    assert np.max(np.abs(drift)) > 0.02
+    # the stated sigma is the fit's, for the 10 mrad white AHRS error (about 0.4 mrad)
+    assert 2e-4 < sigma < 1e-3
+    # correcting removes the drift from the heading, leaves roll and pitch alone
+    q_c = apply_heading_offset(q_od, off)
+    dy = np.angle(np.exp(1j * (_yaw(q_c) - _yaw(true(t_od).as_quat()))))
+    assert np.sqrt(np.mean(dy[inner] ** 2)) < 3e-3
+    rp_c = Rotation.from_quat(q_c).as_euler("ZYX")[:, 1:]
+    rp_o = Rotation.from_quat(q_od).as_euler("ZYX")[:, 1:]
+    assert np.max(np.abs(rp_c - rp_o)) < 2e-3
+
+
+def test_heading_correction_on_the_sample_log_brings_the_map_yaw_to_the_truth():
+    from uavnav.mcaplog import open_log
+    from uavnav.vision import camera_poses_map, prepare_vision
+
+    truth = Truth.load(SAMPLES / "flight.truth.npz")
+    errs = {}
+    for hw in (0.0, 4.0):
+        with open_log(SAMPLES / "flight.mcap") as log:
+            setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset, heading_window=hw)
+            T, cov, ok = camera_poses_map(log, setup.frame, truth.stamps)
+            Tm = log.motion_pose_at(truth.stamps)
+        dR = Rotation.from_matrix(np.einsum("nji,njk->nik", truth.T_map_cam[:, :3, :3], T[:, :3, :3]))
+        errs[hw] = (np.sqrt(np.mean(np.sum(dR.as_rotvec() ** 2, axis=1))), cov[-1][5, 5], Tm)
+    assert errs[4.0][0] < 0.5 * errs[0.0][0]  # measured 1.7 vs 4.3 mrad rms
+    assert errs[4.0][0] < 2.5e-3
+    assert errs[4.0][1] < errs[0.0][1]  # the stated yaw variance follows
+    # the depth stage's frame-to-frame motion is not touched
+    np.testing.assert_array_equal(errs[4.0][2], errs[0.0][2])
+
+
+@pytest.fixture(scope="module")
+def sample_truth():
+    return Truth.load(SAMPLES / "flight.truth.npz")
+
+
+def test_terrain_navigator_recovers_an_injected_position_offset(sample_truth):
+    """True depth (+ 2 % noise) from the sample flight's poses shifted by a known offset: the
+    registration to the DEM finds it, despite the trees and buildings in view."""
+    t = sample_truth
+    rng = np.random.default_rng(0)
+    shift = np.array([1.2, -0.8, 0.6])  # odometry error, m (map frame)
+    nav = TerrainNavigator(t.world.terrain, walk=0.05, initial_sigma=2.0, warmup=0.0)
+    for i in range(10, 70, 3):
+        d = t.depth(i).astype(np.float32)
+        d = d * (1 + rng.normal(0, 0.02, d.shape)).astype(np.float32)
+        var = (0.02 * d) ** 2
+        T_odom = t.T_map_cam[i].copy()
+        T_odom[:3, 3] += shift
+        fix = nav.update(t.stamps[i], d, var, t.K, T_odom)
+        assert fix.updated and fix.n_points > 1000
+    err = nav.offset + shift
+    assert np.all(np.abs(err) < 0.25), err
+    T_c, cov = nav.correct(T_odom, np.eye(6))
+    np.testing.assert_allclose(T_c[:3, 3], t.T_map_cam[i][:3, 3] + err)
+    assert np.all(np.diag(cov)[:3] >= nav.floor**2) and np.all(np.diag(cov)[3:] == 1)
+
+
+def test_terrain_navigator_predicts_only_without_usable_depth(sample_truth):
+    t = sample_truth
+    nav = TerrainNavigator(t.world.terrain, warmup=0.0)
+    d = np.full((t.height, t.width), np.nan, np.float32)
+    fix = nav.update(0.0, d, d, t.K, t.T_map_cam[0])
+    fix2 = nav.update(2.0, d, d, t.K, t.T_map_cam[0])
+    assert not fix.updated and not fix2.updated
+    np.testing.assert_array_equal(fix2.offset, 0.0)
+    assert fix2.sigma[0] > fix.sigma[0]  # the random walk grows

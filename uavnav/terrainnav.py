@@ -1,0 +1,232 @@
+"""Terrain-referenced position correction: the depth maps' ground points registered to the DEM.
+
+The odometry's position error is a slow drift (about 2 m after 50 s in the simulator's
+model, like an EKF between GNSS fixes), and the GNSS fixes themselves carry a correlated
+error of the same size, so neither can place the camera to better than a metre. The
+depth maps can: most of their pixels see the terrain, whose shape the DEM gives. Shifting
+the camera by an offset o = (ox, oy, oz) moves every back-projected point X_i by o, and
+the vertical residual to the DEM
+
+    r_i(o) = (z_i + oz) − h(x_i + ox, y_i + oy)
+
+vanishes for the true offset on every terrain pixel. The DEM's slopes make the two
+horizontal components observable (the Jacobian row is [−∂h/∂x, −∂h/∂y, 1]); on flat
+ground only oz is, and the filter then keeps the horizontal offset at its prediction.
+This is terrain-aided navigation (TERCOM/SITAN) with a dense depth map as the altimeter.
+
+:class:`TerrainNavigator` is a Kalman filter over o, a random walk between frames (the
+drift's rate, ``walk`` m/√s); each frame's measurement is an iterated (Gauss-Newton) MAP
+solve over a sub-sampled set of pixels with usable depth, with
+
+* Tukey weights on r_i/σ_i, σ_i = the depth error along the ray projected on the
+  surface normal plus the DEM's own error, so gross outliers do not pull;
+* points more than ``obstacle_margin`` above the DEM dropped: trees and buildings stand
+  on the terrain, the DEM does not know them;
+* the measurement information divided by ``inflation``: the depth errors of one frame are
+  correlated over pixels and from frame to frame (the depth filter's state is carried
+  over), so the formal (J^T W J)^-1 is far too optimistic;
+* optionally a per-frame depth scale error k (X_i -> t + (1 + k)(X_i - t), prior σ
+  ``scale_sigma``) solved jointly and discarded. Off by default: the points' ranges and
+  directions vary too little within one frame to separate k from the offset (measured:
+  the corrected position's error doubled on both benchmark flights);
+* no registration during the first ``warmup`` seconds: the odometry's drift starts at
+  zero and the depth filter is still converging.
+
+The corrected pose is the odometry's translated by o; its position covariance becomes
+the filter's plus ``floor``² (the DEM's unmodelled error). Frames: map frame (x easting,
+y northing in the DEM's CRS, z metres AMSL), camera optical frame (x right, y down,
+z forward); metres, seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .terrain import Heightfield
+
+__all__ = ["TerrainFix", "TerrainNavigator"]
+
+
+@dataclass
+class TerrainFix:
+    """One frame's terrain registration."""
+
+    offset: np.ndarray  # (3,) m, the filter's offset after this frame (map frame)
+    sigma: np.ndarray  # (3,) m, its 1-sigma
+    n_points: int  # terrain points used (non-zero weight)
+    updated: bool  # False: too few points, prediction only
+
+
+class TerrainNavigator:
+    """Kalman filter of the odometry's position offset, measured against the DEM.
+
+    The offset is a random walk of ``walk`` m/√s between frames, or, with
+    ``use_odometry_cov``, grows as the odometry's own stated position covariance does.
+
+    Parameters
+    ----------
+    heights : Heightfield
+        The DEM in the map frame's CRS (heights m AMSL, bilinear between samples).
+    stride : int
+        Pixel sub-sampling of the depth map (both axes).
+    walk : float
+        Random-walk rate of the offset (m/√s): the odometry's drift velocity.
+    use_odometry_cov : bool
+        Take the process noise from the growth of the odometry's stated covariance
+        instead (measured worse on the long benchmark flight: it grows too fast early).
+    inflation : float
+        Divisor of the measurement information (correlated depth errors, see module).
+    dem_sigma : float
+        1-sigma vertical error (m) of the DEM, added to every point's residual σ.
+    obstacle_margin : float
+        Points higher than this (m) above the DEM (plus 2σ) are not terrain.
+    max_rel_sigma : float
+        Depth pixels with σ_d > this × depth are not used.
+    floor : float
+        1-sigma (m) added to the corrected position's stated covariance.
+    min_points : int
+        Fewer usable points: the frame only predicts.
+    initial_sigma : float
+        1-sigma (m) of the offset at the first frame.
+    scale_sigma : float
+        Prior 1-sigma of the per-frame depth scale error (dimensionless); 0 = not estimated.
+    warmup : float
+        Seconds from the first frame before registering (prediction only until then).
+    """
+
+    def __init__(self, heights: Heightfield, *, stride: int = 4, walk: float = 0.05,
+                 inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
+                 max_rel_sigma: float = 0.05, floor: float = 0.3, min_points: int = 200,
+                 initial_sigma: float = 0.1, scale_sigma: float = 0.0, warmup: float = 1.0,
+                 use_odometry_cov: bool = False):
+        if stride < 1 or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
+            raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
+        self.heights = heights
+        self.stride = int(stride)
+        self.walk = float(walk)
+        self.inflation = float(inflation)
+        self.dem_sigma = float(dem_sigma)
+        self.obstacle_margin = float(obstacle_margin)
+        self.max_rel_sigma = float(max_rel_sigma)
+        self.floor = float(floor)
+        self.min_points = int(min_points)
+        self.use_odometry_cov = bool(use_odometry_cov)
+        self.scale_sigma = float(scale_sigma)
+        self.warmup = float(warmup)
+        self._t0: float | None = None
+        self.offset = np.zeros(3)
+        self.P = np.eye(3) * initial_sigma**2
+        self._stamp: float | None = None
+        self._S: np.ndarray | None = None
+        self._rays: tuple | None = None
+
+    def _grid(self, K, shape):
+        key = (shape, tuple(np.asarray(K, float).ravel()))
+        if self._rays is None or self._rays[0] != key:
+            h, w = shape
+            s = self.stride
+            v, u = np.mgrid[s // 2:h:s, s // 2:w:s]
+            Ki = np.linalg.inv(np.asarray(K, float))
+            pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 0)
+            self._rays = (key, v.ravel(), u.ravel(), (Ki @ pix).T)  # rays with z = 1
+        return self._rays[1:]
+
+    def _slope(self, x, y, e: float = 0.25):
+        hf = self.heights
+        gx = (hf.height(x + e, y) - hf.height(x - e, y)) / (2 * e)
+        gy = (hf.height(x, y + e) - hf.height(x, y - e)) / (2 * e)
+        return gx, gy
+
+    def update(self, stamp: float, depth: np.ndarray, var: np.ndarray, K: np.ndarray,
+               T_map_cam: np.ndarray, pose_cov: np.ndarray | None = None) -> TerrainFix:
+        """Predict to ``stamp`` (s) and register this frame's depth (m along z, (H, W); NaN =
+        none) with variance ``var`` (m², (H, W)) seen from the odometry pose ``T_map_cam``
+        (4, 4) with intrinsics ``K`` (3, 3). Returns the filter's state after the frame.
+
+        With ``use_odometry_cov`` and the odometry's stated covariance ``pose_cov`` (6, 6;
+        position block m²), the offset's process noise is its growth (the drift the
+        odometry itself declares) and the first frame starts from it; otherwise ``walk``
+        and ``initial_sigma``."""
+        S = None
+        if self.use_odometry_cov and pose_cov is not None and np.all(np.isfinite(pose_cov[:3, :3])):
+            S = np.diag(np.diag(np.asarray(pose_cov, float)[:3, :3]))
+        if self._stamp is not None:
+            dt = max(float(stamp) - self._stamp, 0.0)
+            if S is not None and self._S is not None:
+                self.P = self.P + np.maximum(S - self._S, 0.0)
+            else:
+                self.P = self.P + np.eye(3) * (self.walk**2 * dt)
+        elif S is not None:
+            self.P = S.copy()
+        self._S = S
+        self._stamp = float(stamp)
+        if self._t0 is None:
+            self._t0 = self._stamp
+        vi, ui, rays = self._grid(K, depth.shape)
+        d = depth[vi, ui].astype(float)
+        sd = np.sqrt(var[vi, ui].astype(float))
+        ok = np.isfinite(d) & (d > 0) & np.isfinite(sd) & (sd <= self.max_rel_sigma * d)
+        T = np.asarray(T_map_cam, float)
+        hf = self.heights
+        n_used = 0
+        warm = self._stamp - self._t0 >= self.warmup
+        if warm and ok.sum() >= self.min_points and np.all(np.isfinite(T)):
+            pc = rays[ok] * d[ok, None]  # camera frame
+            rng = np.linalg.norm(pc, axis=1)
+            R, t = T[:3, :3], T[:3, 3]
+            X = pc @ R.T + t
+            ray = (X - t) / rng[:, None]
+            sig_ray = sd[ok] * rng / d[ok]  # the depth error along the ray
+            inside = hf.contains(X[:, 0], X[:, 1])
+            X, ray, sig_ray = X[inside], ray[inside], sig_ray[inside]
+            # unknowns: the offset o (prior: the prediction) and the frame's depth scale k
+            Pinv = np.zeros((4, 4))
+            Pinv[:3, :3] = np.linalg.inv(self.P)
+            Pinv[3, 3] = 1.0 / self.scale_sigma**2 if self.scale_sigma > 0 else 1e12
+            prior = np.r_[self.offset, 0.0]
+            th = prior.copy()
+            rel = X - t
+            A = Pinv
+            w = np.zeros(0)
+            for _ in range(8):
+                Xs = X + th[3] * rel
+                x, y = Xs[:, 0] + th[0], Xs[:, 1] + th[1]
+                r = Xs[:, 2] + th[2] - hf.height(x, y)
+                gx, gy = self._slope(x, y)
+                # a depth error along the ray moves the point by sig_ray·ray; its vertical
+                # residual changes by (ray_z − ∇h·ray_xy) per metre
+                sr = np.abs(ray[:, 2] - gx * ray[:, 0] - gy * ray[:, 1]) * sig_ray + self.dem_sigma
+                z = r / sr
+                w = np.where(np.abs(z) < 3.0, (1.0 - (z / 3.0) ** 2) ** 2, 0.0) / (sr * sr)
+                w[r > self.obstacle_margin + 2.0 * sr] = 0.0
+                J = np.stack([-gx, -gy, np.ones_like(gx), rel[:, 2] - gx * rel[:, 0] - gy * rel[:, 1]],
+                             axis=1)
+                Jw = J * w[:, None]
+                A = Jw.T @ J / self.inflation + Pinv
+                b = -(Jw.T @ r) / self.inflation - Pinv @ (th - prior)
+                step = np.linalg.solve(A, b)
+                th = th + step
+                if np.max(np.abs(step[:3])) < 1e-3:
+                    break
+            n_used = int(np.count_nonzero(w))
+            if n_used >= self.min_points:
+                P = np.linalg.inv(A)[:3, :3]  # the offset's marginal (k discarded)
+                self.P = 0.5 * (P + P.T)
+                self.offset = th[:3]
+        return TerrainFix(self.offset.copy(), np.sqrt(np.diag(self.P)), n_used,
+                          n_used >= self.min_points)
+
+    def correct(self, T_map_cam: np.ndarray, pose_cov: np.ndarray | None):
+        """The odometry pose translated by the current offset, and its covariance with the
+        position block replaced by the filter's (+ ``floor``²). Returns (T (4, 4), cov (6, 6) or None)."""
+        T = np.array(T_map_cam, float)
+        T[:3, 3] += self.offset
+        if pose_cov is None:
+            return T, None
+        cov = np.array(pose_cov, float)
+        cov[:3, :] = 0.0
+        cov[:, :3] = 0.0
+        cov[:3, :3] = self.P + np.eye(3) * self.floor**2
+        return T, cov
