@@ -62,7 +62,7 @@ def test_heading_correction_on_the_sample_log_brings_the_map_yaw_to_the_truth():
             Tm = log.motion_pose_at(truth.stamps)
         dR = Rotation.from_matrix(np.einsum("nji,njk->nik", truth.T_map_cam[:, :3, :3], T[:, :3, :3]))
         errs[hw] = (np.sqrt(np.mean(np.sum(dR.as_rotvec() ** 2, axis=1))), cov[-1][5, 5], Tm)
-    assert errs[4.0][0] < 0.5 * errs[0.0][0]  # measured 1.7 vs 4.3 mrad rms
+    assert errs[4.0][0] < 0.5 * errs[0.0][0]  # measured 1.3 vs 4.3 mrad rms
     assert errs[4.0][0] < 2.5e-3
     assert errs[4.0][1] < errs[0.0][1]  # the stated yaw variance follows
     # the depth stage's frame-to-frame motion is not touched
