@@ -175,6 +175,7 @@ def test_sample_flight_pose_corrections(samples, tmp_path):
     """--terrain-nav registers the frames to the DEM and says so; the IMU heading fix is
     on by default and noted; the written camera orientations follow the truth's heading."""
     from scipy.spatial.transform import Rotation
+
     from uavnav.truth import Truth
 
     truth = Truth.load(samples / "flight.truth.npz")

@@ -311,3 +311,23 @@ def test_compiled_predict_matches_its_numpy_twin():
         assert np.median(rel) < (1e-3 if name == "rho" else 1e-2), name
         assert np.mean(rel > 0.05) < 0.01, name
     assert np.array_equal(new[2], old[2]) and np.array_equal(new[3], old[3])  # the counts
+
+
+def test_centroid_correction_recovers_a_linear_inverse_depth_under_uneven_texture():
+    """The windowed estimate of a slanted surface is rho at the information centroid; the
+    correction moves it back to the window's centre (option centroid_correction)."""
+    from uavnav.depth import _blur, _centroid_corrected
+
+    rng = np.random.default_rng(1)
+    h, w = 60, 80
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    rho = (0.02 + 0.0004 * u + 0.0008 * v).astype(np.float32)  # a plane: linear inverse depth
+    info = (rng.random((h, w)) ** 4).astype(np.float32) + np.float32(1e-3)  # uneven texture
+    den = _blur(info)
+    est = _blur(info * rho) / den  # what the windowed least squares returns (noise-free)
+    fixed = _centroid_corrected(est, info, den)
+    inner = (slice(4, -4), slice(4, -4))
+    before = np.abs(est - rho)[inner] / rho[inner]
+    after = np.abs(fixed - rho)[inner] / rho[inner]
+    assert np.median(before) > 0.002  # the bias is real: 0.3 % median, up to several %
+    assert np.median(after) < 0.25 * np.median(before)

@@ -236,6 +236,35 @@ def predict_inverse_depth(rho, R, T, x, y):
         return rho / den, r3x / (den * den)
 
 
+def _centroid_corrected(rho: np.ndarray, info: np.ndarray, den: np.ndarray,
+                        max_rel: float = 0.1) -> np.ndarray:
+    """Windowed estimate moved from its information centroid back to the window's centre.
+
+    The windowed least squares returns the information-weighted mean of the inverse depth
+    over the window, i.e. (for rho locally linear) rho at the window's information
+    centroid, offset from the centre by delta = sum w I x / sum w I - x_centre (pixels)
+    wherever the texture is uneven. On a slanted surface (terrain seen obliquely) that
+    is a bias grad(rho)·delta tied to the surface's texture, hence the same in every
+    frame: fusion does not average it out. First-order correction with the gradient of
+    the estimate itself; not applied where it exceeds ``max_rel`` of rho (occlusion
+    edges, where rho is not linear).
+    """
+    h, w = rho.shape
+    u = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
+    v = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        du = _blur(np.ascontiguousarray(info * u)) / den - u
+        dv = _blur(np.ascontiguousarray(info * v)) / den - v
+    rs = _blur(_blur(np.nan_to_num(rho, nan=0.0)))
+    gu = np.zeros_like(rho)
+    gv = np.zeros_like(rho)
+    gu[:, 1:-1] = 0.5 * (rs[:, 2:] - rs[:, :-2])
+    gv[1:-1, :] = 0.5 * (rs[2:, :] - rs[:-2, :])
+    corr = gu * du + gv * dv
+    ok = np.isfinite(corr) & (np.abs(corr) < max_rel * np.abs(rho))
+    return np.where(ok, rho - corr, rho).astype(np.float32)
+
+
 def _pixel_grid(K: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     h, w = shape
     u = np.arange(w, dtype=np.float32)
@@ -387,6 +416,8 @@ class DirectSolver:
                 rho_new = np.where(np.isfinite(rho_new), rho_new, rho)
                 rho = np.clip(rho_new, -0.2 * rho_max, rho_max).astype(np.float32)
                 continue
+            if p["centroid_correction"]:
+                rho_new = _centroid_corrected(rho_new, jj, den)
             # final measurement at the finest level: sandwich variance and Birge ratio
             with np.errstate(divide="ignore", invalid="ignore"):
                 var = _blur(jj, _K5SQ) / (den * den)
@@ -613,6 +644,12 @@ DEFAULTS = dict(
                                    # average out (Lanczos: -8 to -12 % depth error at 50-80 m
                                    # on the benchmark flights); OpenCV's cubic (Keys a = -0.75)
                                    # is biased +-0.9 % at a single sub-pixel phase
+    centroid_correction=False,  # move the windowed estimate from the window's information
+                                # centroid to its centre (first order, _centroid_corrected).
+                                # Measured (bench_depth.py): median error 2.47 -> 2.46 % /
+                                # 2.03 -> 1.97 %, coverage 73.6 -> 73.8 % / 67.8 -> 71.7 %,
+                                # but the risk map does not gain (88.4 -> 87.7 % / 82.9 ->
+                                # 82.9 % detection) and measure costs +1.4 ms: off
     reference_lag=2,       # measure against the image this many frames back (the filter
                            # still predicts frame to frame): twice the parallax for far
                            # pixels, at no extra cost (1: consecutive frames)
