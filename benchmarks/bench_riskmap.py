@@ -105,7 +105,7 @@ class EstimatedDepth:
 
     def __init__(self, log_path: Path, n: int, truth: Truth, odom_smoothing: float = 2.0,
                  depth_params: dict | None = None, heading_window: float = 4.0,
-                 terrain_nav: bool = False):
+                 terrain_nav: bool = True):
         from uavnav.mcaplog import open_log
         from uavnav.terrainnav import TerrainNavigator
         from uavnav.vision import DepthPipeline, prepare_vision
@@ -500,8 +500,8 @@ def main(argv=None) -> int:
                     help="as build-riskmap --odom-smoothing (s): pose/twist complementary filter")
     ap.add_argument("--heading-window", type=float, default=4.0,
                     help="odometry heading fitted to the IMU orientation over this window (s); 0 = off")
-    ap.add_argument("--terrain-nav", action="store_true",
-                    help="terrain-referenced position correction (build-riskmap --terrain-nav)")
+    ap.add_argument("--no-terrain-nav", dest="terrain_nav", action="store_false",
+                    help="no terrain-referenced position correction (build-riskmap --no-terrain-nav)")
     ap.add_argument("--p-min", type=float, default=0.02, help="lower clamp of the sensor model p")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-octomap", dest="octomap", action="store_false")

@@ -95,11 +95,11 @@ def _terrain_navigator(dem, crs):
 @click.option("--heading-window", type=click.FloatRange(min=0), default=4.0, show_default=True,
               help="Window (s) over which the odometry's heading is fitted to the IMU's absolute "
                    "orientation to remove its yaw drift (rad about the ENU up axis); 0 = off.")
-@click.option("--terrain-nav/--no-terrain-nav", default=False, show_default=True,
+@click.option("--terrain-nav/--no-terrain-nav", default=True, show_default=True,
               help="With --dem: register each depth map's ground points to the DEM and remove the "
                    "odometry's position drift (m, map frame) from the poses the risk map and "
-                   "depth.mcap get. Worth it on long flights (drift of metres); on short ones "
-                   "the odometry is better than the registration. Needs an accurate DEM.")
+                   "depth.mcap get (terrain-aided navigation). Turn it off when the DEM is poor "
+                   "(a surface model with trees and roofs, or older than the terrain).")
 @click.option("--depth-min", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
               help="Nearest depth searched (m).")
 @riskmap_options

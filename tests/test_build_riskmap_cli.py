@@ -172,15 +172,16 @@ def test_sample_flight_end_to_end(samples, tmp_path):
 
 
 def test_sample_flight_pose_corrections(samples, tmp_path):
-    """--terrain-nav registers the frames to the DEM and says so; the IMU heading fix is
-    on by default and noted; the written camera orientations follow the truth's heading."""
+    """With --dem the frames are registered to the DEM (terrain navigation, on by default)
+    and the summary says so; the IMU heading fix is noted; the written camera orientations
+    follow the truth's heading; --no-terrain-nav turns the registration off."""
     from scipy.spatial.transform import Rotation
 
     from uavnav.truth import Truth
 
     truth = Truth.load(samples / "flight.truth.npz")
     res = run(samples / "flight.mcap", "-o", tmp_path / "o", "--dem", samples / "dem.tif",
-              "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "30", "--terrain-nav")
+              "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "30")
     assert res.exit_code == 0, res.output
     assert "heading drift removed with the IMU orientation" in res.output
     assert "terrain navigation: 20/30 frames registered to the DEM" in res.output  # 1 s warm-up
@@ -192,3 +193,7 @@ def test_sample_flight_pose_corrections(samples, tmp_path):
     pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
                     for _, m in topics["/depth/camera_pose"]])
     assert np.max(np.linalg.norm(pos - truth.T_map_cam[:len(q), :3, 3], axis=1)) < 1.0
+    res = run(samples / "flight.mcap", "-o", tmp_path / "o2", "--dem", samples / "dem.tif",
+              "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "5", "--no-terrain-nav")
+    assert res.exit_code == 0, res.output
+    assert "terrain navigation" not in res.output

@@ -105,3 +105,24 @@ def test_terrain_navigator_predicts_only_without_usable_depth(sample_truth):
     assert not fix.updated and not fix2.updated
     np.testing.assert_array_equal(fix2.offset, 0.0)
     assert fix2.sigma[0] > fix.sigma[0]  # the random walk grows
+
+
+def test_imu_gyro_fusion_reduces_the_frame_to_frame_rotation_error_on_the_sample_log(sample_truth):
+    """The twist's angular rate averaged with the (de-biased) gyro: the depth stage's
+    two-frame rotation error drops (measured 0.56 -> 0.38 mrad median)."""
+    from uavnav.mcaplog import open_log
+
+    t = sample_truth
+    med = {}
+    for use in (False, True):
+        with open_log(SAMPLES / "flight.mcap") as log:
+            info = log.fuse_twist(2.0, use_imu_gyro=use)
+            Tm = log.motion_pose_at(t.stamps) @ log.camera.T_base_cam
+        a = np.linalg.inv(Tm[:-2]) @ Tm[2:]
+        b = np.linalg.inv(t.T_map_cam[:-2]) @ t.T_map_cam[2:]
+        err = Rotation.from_matrix(np.einsum("nji,njk->nik", a[:, :3, :3], b[:, :3, :3])).magnitude()
+        med[use] = (float(np.median(err)), info)
+    assert med[True][0] < 0.8 * med[False][0]
+    assert med[True][1]["gyro_weight"] > 0.3 and med[False][1]["gyro_weight"] is None
+    # the stated rate noise (used for the depth variance) falls with it
+    assert med[True][1]["ang"] < med[False][1]["ang"]

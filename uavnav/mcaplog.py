@@ -473,7 +473,7 @@ class FlightLog:
         small_roles = ("camera_info", "odom", "fix", "origin", "tf", "imu")
         odom: dict[str, list] = {"t": [], "p": [], "q": [], "cov": [], "tw": [], "twcov": []}
         fixes: list[tuple[float, float, float, float]] = []
-        imu: list[tuple[float, float, float, float, float, float]] = []
+        imu: list[tuple] = []  # t, quaternion (x, y, z, w), yaw variance, angular velocity (3)
         tfs: dict[tuple[str, str], np.ndarray] = {}
         self._camera_info = None
         self._imu_frame = ""
@@ -519,7 +519,7 @@ class FlightLog:
                 if oc is not None and len(oc) == 9 and oc[0] >= 0:  # -1: no orientation (REP 145)
                     q = _quat(m.orientation)
                     if np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-9:
-                        imu.append((t, *(q / np.linalg.norm(q)), float(oc[8])))
+                        imu.append((t, *(q / np.linalg.norm(q)), float(oc[8]), *_vec(m.angular_velocity)))
                         self._imu_frame = m.header.frame_id.lstrip("/")
             elif role == "origin":
                 if self._origin_geo is None:
@@ -576,7 +576,7 @@ class FlightLog:
             self._odom_twist = None
             self._twist_var = None
         self._fixes = np.asarray(fixes, dtype=float).reshape(-1, 4)
-        imu_a = np.asarray(imu, dtype=float).reshape(-1, 6)
+        imu_a = np.asarray(imu, dtype=float).reshape(-1, 9)
         self._imu = imu_a[np.argsort(imu_a[:, 0], kind="stable")] if imu_a.size else imu_a
         self._tfs = tfs
         self._scanned = True
@@ -930,16 +930,69 @@ class FlightLog:
             self._odom_cov = cov.astype(np.float32)
         return {"sigma": float(sigma), "max_offset": float(np.max(np.abs(off))), "n_imu": int(imu.shape[0])}
 
-    def fuse_twist(self, tau: float = 1.0) -> dict | None:
+    def _fuse_gyro(self, w_mid: np.ndarray, bias_window: float = 10.0) -> dict | None:
+        """Odometry angular rate over each odometry interval averaged with the IMU gyro's.
+
+        The two are independent measurements of the body rate: the twist's (white noise)
+        and the gyro's (white noise, more samples, plus a slowly walking bias). The bias
+        is the moving average of gyro - twist over ``bias_window`` s; the two rates are
+        then weighted by their white-noise variances, estimated from the data (MAD of
+        second differences). Returns ``w`` (N-1, 3) rad/s, the IMU's ``weight`` and the
+        fused/twist variance ratio ``var_ratio``, or None without a usable gyro.
+        """
+        from scipy.integrate import cumulative_trapezoid
+        from scipy.ndimage import uniform_filter1d
+
+        imu = self._imu
+        t = self._odom_t
+        if imu.shape[0] < 100 or not np.all(np.isfinite(imu[:, 6:9])):
+            return None
+        ti, wi = imu[:, 0], imu[:, 6:9]
+        base = self._odom_frames[1].lstrip("/")
+        T_bi = self._tfs.get((base, self._imu_frame))
+        if T_bi is not None and self._imu_frame and self._imu_frame != base:
+            wi = wi @ T_bi[:3, :3].T  # IMU frame -> base_link
+        keep = np.concatenate([[True], np.diff(ti) > 0])
+        ti, wi = ti[keep], wi[keep]
+        inside = (t[:-1] >= ti[0]) & (t[1:] <= ti[-1])
+        if inside.sum() < 50:
+            return None
+        W = cumulative_trapezoid(wi, ti, axis=0, initial=0.0)
+        Wt = np.stack([np.interp(t, ti, W[:, k]) for k in range(3)], axis=1)
+        dt = np.diff(t)
+        w_imu = (Wt[1:] - Wt[:-1]) / dt[:, None]  # mean gyro rate over each interval
+        d = np.where(inside[:, None], w_imu - w_mid, np.nan)
+        k = max(int(round(bias_window / float(np.median(dt)))), 3)
+        dd = np.where(np.isfinite(d), d, 0.0)
+        cnt = uniform_filter1d(np.isfinite(d[:, 0]).astype(float), k, mode="nearest")
+        bias = uniform_filter1d(dd, k, axis=0, mode="nearest") / np.maximum(cnt, 1e-9)[:, None]
+
+        def white_var(x):  # per-sample white-noise variance from second differences
+            d2 = np.diff(x, 2, axis=0)
+            return (1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)) ** 2 / 6.0
+
+        var_g = white_var(wi)  # per IMU sample
+        var_o = white_var(self._odom_twist[:, 3:]) / 2.0  # the trapezoid mean of 2 samples
+        n_g = np.maximum(dt * (1.0 / float(np.median(np.diff(ti)))), 1.0)
+        var_i = var_g[None, :] / n_g[:, None]
+        wgt = var_o[None, :] / (var_o[None, :] + var_i)
+        fused = w_mid + wgt * (w_imu - bias - w_mid)
+        w = np.where(inside[:, None], fused, w_mid)
+        ratio = float(np.mean(np.where(inside[:, None], var_i / (var_o[None, :] + var_i), 1.0)))
+        return {"w": w, "weight": float(np.mean(wgt[inside])), "var_ratio": ratio}
+
+    def fuse_twist(self, tau: float = 1.0, use_imu_gyro: bool = True) -> dict | None:
         """Complementary filter of the odometry pose with its own twist (in place).
 
         Between consecutive odometry samples the pose is propagated with the body-frame
         twist (gyro and velocity: low noise, high bandwidth) and pulled towards the
         logged pose with gain dt/tau (which carries the low-frequency truth). The
         frame-to-frame camera motion then has the twist's small error instead of the
-        pose's white noise. Returns the per-sample noise figures used (``lin`` m/s,
-        ``ang`` rad/s, ``pos`` m, ``att`` rad, ``dt`` s, ``alpha``) or None when the log
-        has no twist (odometry is left as it is).
+        pose's white noise. With ``use_imu_gyro`` and an IMU in the log, the twist's
+        angular rate is averaged with the IMU gyro's (:meth:`_fuse_gyro`). Returns the
+        per-sample noise figures used (``lin`` m/s, ``ang`` rad/s, ``pos`` m, ``att``
+        rad, ``dt`` s, ``alpha``, ``gyro_weight``) or None when the log has no twist
+        (odometry is left as it is).
         """
         self._scan()
         tw = self._odom_twist
@@ -954,6 +1007,9 @@ class FlightLog:
         # increments from the twist (trapezoid), in the body frame
         w_mid = 0.5 * (tw[1:, 3:] + tw[:-1, 3:])
         v_mid = 0.5 * (tw[1:, :3] + tw[:-1, :3])
+        gyro = self._fuse_gyro(w_mid) if use_imu_gyro else None
+        if gyro is not None:
+            w_mid = gyro["w"]
         dq = Rotation.from_rotvec(w_mid * dt[:, None]).as_quat()
         p = np.empty_like(p_o)
         q = np.empty_like(q_o)
@@ -1005,7 +1061,11 @@ class FlightLog:
             if dv.size:
                 drift = float(np.sqrt(np.mean(np.median(np.abs(dv - np.median(dv, axis=0)), axis=0)
                                               * 1.4826) ** 2))
-        return {"lin": float(np.sqrt(np.mean(var[:3]))), "ang": float(np.sqrt(np.mean(var[3:]))),
+        ang = float(np.sqrt(np.mean(var[3:])))
+        if gyro is not None:
+            ang *= float(np.sqrt(gyro["var_ratio"]))
+        return {"lin": float(np.sqrt(np.mean(var[:3]))), "ang": ang,
+                "gyro_weight": None if gyro is None else float(gyro["weight"]),
                 "drift": drift,
                 "pos": nz["pos"], "att": nz["att"], "dt": float(np.median(dt)),
                 "alpha": float(np.median(alpha))}
