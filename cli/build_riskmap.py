@@ -197,7 +197,8 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
             o, sg = fixes[-1].offset, fixes[-1].sigma
             echo(f"terrain navigation: {n_up}/{len(fixes)} frames registered to the DEM; final "
                  f"position correction E {o[0]:+.2f} N {o[1]:+.2f} U {o[2]:+.2f} m "
-                 f"(+-{sg[0]:.2f} {sg[1]:.2f} {sg[2]:.2f})")
+                 f"(+-{sg[0]:.2f} {sg[1]:.2f} {sg[2]:.2f}); "
+                 f"{1e3 * pipe.terrain_seconds / len(fixes):.1f} ms/frame")
         echo(f"wrote {outdir / 'depth.mcap'}" + (f" and {depth_png}" if depth_png else ""))
         for s in summaries[1:]:
             if isinstance(s, dict) and "cells_observed" in s:

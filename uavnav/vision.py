@@ -279,6 +279,10 @@ class DepthPipeline:
         Wall time spent in the sinks' ``update``.
     coverage : list of float
         Fraction of pixels with a depth estimate, per frame.
+    terrain_fixes : list of uavnav.terrainnav.TerrainFix
+        Per frame, with ``terrain``: the registration's state.
+    terrain_seconds : float
+        Wall time spent in the terrain registration.
     """
 
     def __init__(self, log, setup: VisionSetup, terrain=None, **depth_params):
@@ -292,6 +296,7 @@ class DepthPipeline:
                                         **depth_params)
         self.terrain = terrain
         self.terrain_fixes: list = []
+        self.terrain_seconds = 0.0
         self.sink_seconds = 0.0
         self.coverage: list[float] = []
 
@@ -310,9 +315,11 @@ class DepthPipeline:
             T_map_cam = enu_pose_to_map(frame, fr.T_enu_cam)
             pose_cov = fr.pose_cov
             if self.terrain is not None:
+                tn = time.perf_counter()
                 self.terrain_fixes.append(
                     self.terrain.update(fr.stamp, res.depth, res.var, self.K, T_map_cam, pose_cov))
                 T_map_cam, pose_cov = self.terrain.correct(T_map_cam, pose_cov)
+                self.terrain_seconds += time.perf_counter() - tn
             ts = time.perf_counter()
             for s in sinks:
                 s.update(fr.stamp, res.depth, res.var, self.K, T_map_cam, pose_cov)
