@@ -100,7 +100,7 @@ class TerrainNavigator:
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
                  max_rel_sigma: float = 0.05, floor: float = 0.3, min_points: int = 200,
                  initial_sigma: float = 0.1, scale_sigma: float = 0.0, warmup: float = 1.0,
-                 use_odometry_cov: bool = False, bias_rel: float = 0.0):
+                 use_odometry_cov: bool = False):
         if stride < 1 or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
             raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
         self.heights = heights
@@ -113,7 +113,6 @@ class TerrainNavigator:
         self.floor = float(floor)
         self.min_points = int(min_points)
         self.use_odometry_cov = bool(use_odometry_cov)
-        self.bias_rel = float(bias_rel)
         self.scale_sigma = float(scale_sigma)
         self.warmup = float(warmup)
         self._t0: float | None = None
@@ -189,8 +188,6 @@ class TerrainNavigator:
             prior = np.r_[self.offset, 0.0]
             th = prior.copy()
             rel = X - t
-            # the depth's own σ and its correlated part (a scale error shared by the frame)
-            sig_bias = np.hypot(sig_ray, self.bias_rel * np.linalg.norm(rel, axis=1))
             A = Pinv
             w = np.zeros(0)
             for _ in range(8):
@@ -200,7 +197,7 @@ class TerrainNavigator:
                 gx, gy = self._slope(x, y)
                 # a depth error along the ray moves the point by sig_ray·ray; its vertical
                 # residual changes by (ray_z − ∇h·ray_xy) per metre
-                sr = np.abs(ray[:, 2] - gx * ray[:, 0] - gy * ray[:, 1]) * sig_bias + self.dem_sigma
+                sr = np.abs(ray[:, 2] - gx * ray[:, 0] - gy * ray[:, 1]) * sig_ray + self.dem_sigma
                 z = r / sr
                 w = np.where(np.abs(z) < 3.0, (1.0 - (z / 3.0) ** 2) ** 2, 0.0) / (sr * sr)
                 w[r > self.obstacle_margin + 2.0 * sr] = 0.0
