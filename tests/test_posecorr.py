@@ -126,3 +126,15 @@ def test_imu_gyro_fusion_reduces_the_frame_to_frame_rotation_error_on_the_sample
     assert med[True][1]["gyro_weight"] > 0.3 and med[False][1]["gyro_weight"] is None
     # the stated rate noise (used for the depth variance) falls with it
     assert med[True][1]["ang"] < med[False][1]["ang"]
+
+
+def test_an_imu_without_orientation_still_gives_its_gyro_and_no_heading_fix():
+    """REP 145: orientation_covariance[0] = -1 means no orientation; the rates are still used."""
+    from uavnav.mcaplog import open_log
+
+    with open_log(SAMPLES / "flight.mcap") as log:
+        log._scan()
+        log._imu[:, 1:5] = np.nan  # as read from an IMU that reports no orientation
+        assert log.correct_heading(4.0) is None
+        info = log.fuse_twist(2.0)
+    assert info["gyro_weight"] is not None and info["gyro_weight"] > 0.3

@@ -515,12 +515,19 @@ class FlightLog:
                 if not hasattr(m, "status") or m.status.status >= 0:
                     fixes.append((t, m.longitude, m.latitude, m.altitude))
             elif role == "imu":
+                # covariance[0] = -1 marks a field the IMU does not provide (REP 145)
                 oc = getattr(m, "orientation_covariance", None)
-                if oc is not None and len(oc) == 9 and oc[0] >= 0:  # -1: no orientation (REP 145)
-                    q = _quat(m.orientation)
-                    if np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-9:
-                        imu.append((t, *(q / np.linalg.norm(q)), float(oc[8]), *_vec(m.angular_velocity)))
-                        self._imu_frame = m.header.frame_id.lstrip("/")
+                wc = getattr(m, "angular_velocity_covariance", None)
+                q = np.full(4, np.nan)
+                if oc is not None and len(oc) == 9 and oc[0] >= 0:
+                    qq = _quat(m.orientation)
+                    if np.all(np.isfinite(qq)) and np.linalg.norm(qq) > 1e-9:
+                        q = qq / np.linalg.norm(qq)
+                has_w = wc is None or len(wc) != 9 or wc[0] >= 0
+                w = _vec(m.angular_velocity) if has_w else np.full(3, np.nan)
+                if np.isfinite(q).all() or np.isfinite(w).all():
+                    imu.append((t, *q, float(oc[8]) if oc is not None and len(oc) == 9 else np.nan, *w))
+                    self._imu_frame = m.header.frame_id.lstrip("/")
             elif role == "origin":
                 if self._origin_geo is None:
                     pos = getattr(m, "position", m)
@@ -904,6 +911,7 @@ class FlightLog:
 
         self._scan()
         imu = self._imu
+        imu = imu[np.all(np.isfinite(imu[:, 1:5]), axis=1)] if imu.size else imu
         if imu.shape[0] < 8 or self._odom_t.size < 3:
             return None
         q_imu = imu[:, 1:5]
@@ -944,8 +952,9 @@ class FlightLog:
         from scipy.ndimage import uniform_filter1d
 
         imu = self._imu
+        imu = imu[np.all(np.isfinite(imu[:, 6:9]), axis=1)] if imu.size else imu
         t = self._odom_t
-        if imu.shape[0] < 100 or not np.all(np.isfinite(imu[:, 6:9])):
+        if imu.shape[0] < 100:
             return None
         ti, wi = imu[:, 0], imu[:, 6:9]
         base = self._odom_frames[1].lstrip("/")
