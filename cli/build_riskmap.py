@@ -69,8 +69,9 @@ def _terrain_navigator(dem, crs):
               "foxglove.PoseInFrame): pose of base_link in ENU (REP 105 odom).")
 @click.option("--fix-topic", default=None, help="NavSatFix / foxglove.LocationFix topic (anchors "
               "the odometry when there is no origin topic).")
-@click.option("--imu-topic", default=None, help="Imu topic (sensor_msgs/Imu); its orientation "
-              "corrects the odometry's heading drift (--heading-window).")
+@click.option("--imu-topic", default=None, help="Imu topic (sensor_msgs/Imu): its orientation "
+              "corrects the odometry's heading drift (--heading-window), its gyro is averaged into "
+              "the odometry's angular rate (--imu-gyro).")
 @click.option("--intrinsics", default=None, metavar="FX,FY,CX,CY[,K1,K2,P1,P2[,K3]]",
               help="Camera intrinsics in pixels (+ plumb_bob distortion), instead of CameraInfo.")
 @click.option("--camera-extrinsic", default=None, metavar="X,Y,Z,QX,QY,QZ,QW",
@@ -95,6 +96,9 @@ def _terrain_navigator(dem, crs):
 @click.option("--heading-window", type=click.FloatRange(min=0), default=4.0, show_default=True,
               help="Window (s) over which the odometry's heading is fitted to the IMU's absolute "
                    "orientation to remove its yaw drift (rad about the ENU up axis); 0 = off.")
+@click.option("--imu-gyro/--no-imu-gyro", default=True, show_default=True,
+              help="Average the IMU gyro (bias removed) into the odometry's angular rate (rad/s, "
+                   "base_link) for the frame-to-frame rotation depth needs.")
 @click.option("--terrain-nav/--no-terrain-nav", default=True, show_default=True,
               help="With --dem: register each depth map's ground points to the DEM and remove the "
                    "odometry's position drift (m, map frame) from the poses the risk map and "
@@ -106,8 +110,8 @@ def _terrain_navigator(dem, crs):
 @handle_errors
 def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_topic, fix_topic,
                   imu_topic, intrinsics, camera_extrinsic, geoid_offset, dem, route_path, png,
-                  max_frames, odom_smoothing, motion_sigma, heading_window, terrain_nav, depth_min,
-                  **options) -> None:
+                  max_frames, odom_smoothing, motion_sigma, heading_window, imu_gyro, terrain_nav,
+                  depth_min, **options) -> None:
     """Depth with per-pixel variance from an MCAP flight log (ROS 2 or Foxglove protobuf).
 
     \b
@@ -144,7 +148,7 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
         cam = flog.camera  # raises "no image topic found; the log holds: ..." clearly
         setup = prepare_vision(flog, dem=dem, route_path=route_path, geoid_offset=geoid_offset,
                                odom_smoothing=odom_smoothing, motion_sigma=ms,
-                               heading_window=heading_window)
+                               heading_window=heading_window, imu_gyro=imu_gyro)
         for w in setup.warnings:
             echo(f"warning: {w}")
         for n in setup.notes:

@@ -184,6 +184,7 @@ def test_sample_flight_pose_corrections(samples, tmp_path):
               "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "30")
     assert res.exit_code == 0, res.output
     assert "heading drift removed with the IMU orientation" in res.output
+    assert "angular rate averaged with the IMU gyro" in res.output
     assert "terrain navigation: 20/30 frames registered to the DEM" in res.output  # 1 s warm-up
     topics, _ = read_depth_mcap(tmp_path / "o" / "depth.mcap")
     q = np.array([[m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w]
@@ -194,6 +195,8 @@ def test_sample_flight_pose_corrections(samples, tmp_path):
                     for _, m in topics["/depth/camera_pose"]])
     assert np.max(np.linalg.norm(pos - truth.T_map_cam[:len(q), :3, 3], axis=1)) < 1.0
     res = run(samples / "flight.mcap", "-o", tmp_path / "o2", "--dem", samples / "dem.tif",
-              "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "5", "--no-terrain-nav")
+              "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "5", "--no-terrain-nav",
+              "--no-imu-gyro")
     assert res.exit_code == 0, res.output
     assert "terrain navigation" not in res.output
+    assert "IMU gyro" not in res.output

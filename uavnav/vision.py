@@ -100,7 +100,8 @@ def enu_pose_to_map(frame: LocalFrame | None, T_enu_cam: np.ndarray) -> np.ndarr
     return T
 
 
-def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, float], str]:
+def prepare_odometry(log, tau: float, image_dt: float,
+                     imu_gyro: bool = True) -> tuple[tuple[float, float], str]:
     """Condition the odometry for depth; return the frame-to-frame motion error and a note.
 
     With a twist in the odometry (nav_msgs/Odometry): complementary filter of pose and
@@ -121,7 +122,7 @@ def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, flo
     from scipy.signal import savgol_coeffs
 
     f_t, f_r = MOTION_SIGMA_FLOOR
-    info = log.fuse_twist(tau) if tau > 0 else None
+    info = log.fuse_twist(tau, use_imu_gyro=imu_gyro) if tau > 0 else None
     if info is not None and np.isfinite(info["lin"]) and np.isfinite(info["pos"]):
         n = max(image_dt / info["dt"], 1.0)
         # the depth stage uses the dead-reckoned translation (twist integral) and the fused
@@ -129,6 +130,8 @@ def prepare_odometry(log, tau: float, image_dt: float) -> tuple[tuple[float, flo
         st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt)
         sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["att"]) ** 2 * n)
         note = f"odometry pose fused with its twist (tau {tau:g} s)"
+        if info.get("gyro_weight") is not None:
+            note += f"; angular rate averaged with the IMU gyro (weight {info['gyro_weight']:.2f})"
         return (max(float(st), f_t), max(float(sr), f_r)), note
     nz = log.odometry_noise(max(tau, 1.0))
     pos, att, rate = nz["pos"], nz["att"], nz["rate"]
@@ -178,7 +181,7 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
                    geoid_offset: float | None = None, crs: str | None = None,
                    odom_smoothing: float = 2.0,
                    motion_sigma: tuple[float, float] | None = None,
-                   heading_window: float = 4.0) -> VisionSetup:
+                   heading_window: float = 4.0, imu_gyro: bool = True) -> VisionSetup:
     """Set a flight log up for depth estimation in the map frame, as ``build-riskmap`` does.
 
     Parameters
@@ -195,6 +198,8 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
     heading_window : float
         Window (s) of the odometry heading-drift correction with the IMU's orientation
         (:meth:`FlightLog.correct_heading`), for the map poses only; 0 = off.
+    imu_gyro : bool
+        Average the IMU gyro into the odometry's angular rate (:meth:`FlightLog.fuse_twist`).
 
     Returns
     -------
@@ -211,7 +216,7 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
                         "ENU frame")
     n_img = log.count_images()
     image_dt = (stamps[-1] - stamps[0]) / max(n_img - 1, 1) if n_img > 1 else 0.1
-    ms_auto, note = prepare_odometry(log, odom_smoothing, image_dt)
+    ms_auto, note = prepare_odometry(log, odom_smoothing, image_dt, imu_gyro)
     notes = [note]
     if heading_window > 0:
         hd = log.correct_heading(heading_window)
