@@ -16,6 +16,7 @@ from uavnav.depth import (
     motion_field_matrices,
     pose_variance,
     predict_inverse_depth,
+    shiftable_windows,
 )
 from uavnav.pyramid import build_pyramid, scale_intrinsics
 
@@ -331,3 +332,90 @@ def test_centroid_correction_recovers_a_linear_inverse_depth_under_uneven_textur
     after = np.abs(fixed - rho)[inner] / rho[inner]
     assert np.median(before) > 0.002  # the bias is real: 0.3 % median, up to several %
     assert np.median(after) < 0.25 * np.median(before)
+
+
+def _step_images(Z_near, Z_far, t_cam, W=240, H=180, f=220.0, seed=3, noise=2.0):
+    """Two images of a textured plane Z = Z_near over x < 0 (world) in front of a plane
+    Z = Z_far, the camera at the origin and then at ``t_cam`` (sideways).
+
+    Returns the images, poses, K, the true depth of the second image and its mask of
+    half-occluded pixels (background hidden behind the near plane in the first image).
+    """
+    rng = np.random.default_rng(seed)
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
+
+    def texture():
+        big = np.zeros((1024, 1024), np.float32)
+        for s in (4, 8, 16, 32):
+            big += cv2.resize(rng.normal(size=(1024 // s, 1024 // s)).astype(np.float32), (1024, 1024),
+                              interpolation=cv2.INTER_CUBIC) * s**0.5
+        return 128 + 40 * big / big.std()
+
+    tex = [texture(), texture()]
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    imgs, poses = [], []
+    for k in range(2):
+        c = np.asarray(t_cam, float) * k
+        out = np.zeros((H, W), np.float32)
+        Zk = np.zeros((H, W))
+        for Z, t, near in ((Z_far, tex[1], False), (Z_near, tex[0], True)):
+            X = (u - K[0, 2]) / f * (Z - c[2]) + c[0]
+            Y = (v - K[1, 2]) / f * (Z - c[2]) + c[1]
+            img = cv2.remap(t, (X / 0.1 + 512).astype(np.float32), (Y / 0.1 + 512).astype(np.float32),
+                            cv2.INTER_CUBIC)
+            sel = (X < 0) if near else np.ones_like(X, bool)
+            out[sel] = img[sel]
+            Zk[sel] = Z - c[2]
+            if not near:
+                X_far = X
+        # seen from the origin (the first camera), a background point (X, Z_far) lies
+        # behind the near plane's half x < 0 exactly when X < 0
+        hidden = (Zk > Z_near - c[2] + 1e-6) & (X_far < 0)
+        imgs.append(np.clip(out + rng.normal(0, noise, out.shape), 0, 255).astype(np.float32))
+        T = np.eye(4)
+        T[:3, 3] = c
+        poses.append(T)
+    return imgs, poses, K, Zk, hidden
+
+
+def test_shiftable_windows_sharpen_an_occlusion_edge():
+    # near plane 15 m over the left half, far plane 30 m behind; sideways motion. Within
+    # 6 px of the edge the 5x5 window straddles the two surfaces; the shifted windows
+    # let those pixels use a window on their own side. The half-occluded background
+    # (hidden in the first image: no correct match exists) is left out of the score
+    imgs, poses, K, Zt, hidden = _step_images(15.0, 30.0, (0.5, 0.0, 0.0))
+    jump = np.zeros_like(Zt, bool)
+    jump[:, :-1] = np.abs(np.diff(Zt, axis=1)) > 1
+    edge = cv2.dilate(jump.astype(np.uint8), np.ones((1, 13), np.uint8)).astype(bool) & ~hidden
+    edge[:20] = edge[-20:] = False
+    errs = {}
+    for shift in (0, 3):
+        est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0),
+                             min_inliers=1, shift_window=shift, edge_scale=0.0)
+        est.update(imgs[0], poses[0])
+        res = est.update(imgs[1], poses[1])
+        ok = np.isfinite(res.depth) & edge
+        assert ok.sum() > 0.8 * edge.sum()
+        e = np.abs(res.depth - Zt)[ok] / Zt[ok]
+        away = ~cv2.dilate(jump.astype(np.uint8), np.ones((1, 41), np.uint8)).astype(bool)
+        away &= np.isfinite(res.depth)
+        errs[shift] = (np.percentile(e, 90), np.median(np.abs(res.depth - Zt)[away] / Zt[away]))
+    (p0, f0), (p3, f3) = errs[0], errs[3]
+    assert p3 < 0.5 * p0          # the estimates mixing the two surfaces mostly go
+    assert f3 < 1.1 * f0          # and away from the edge nothing is lost
+
+
+def test_shiftable_windows_pick_the_best_fitting_neighbour():
+    rho = np.arange(49, dtype=np.float32).reshape(7, 7)
+    var = rho * 0 + 1
+    chi2 = np.full((7, 7), 5.0, np.float32)
+    chi2[3, 6] = 1.0   # 3 px right of (3, 3)
+    chi2[0, 3] = 0.5   # 3 px above: better still
+    r, v, c = shiftable_windows(rho, var, chi2, 3)
+    assert r[3, 3] == rho[0, 3] and c[3, 3] == 0.5
+    assert r[3, 0] == rho[3, 0]       # no better window within reach: its own
+    assert r[0, 0] == rho[0, 3]
+    chi2[0, 3] = np.nan                # a window without a fit is never taken
+    r, v, c = shiftable_windows(rho, var, chi2, 3)
+    assert r[3, 3] == rho[3, 6]
+    assert np.array_equal(shiftable_windows(rho, var, chi2, 0)[0], rho)

@@ -15,6 +15,10 @@ optical flow modified to recover depth", Kalman-filtered over frames. Implemente
    r + J (rho - rho_c), with
    J = grad I . d x/d rho (which tends to (A t) . grad I for small motion).
    Noise per pixel: Simoncelli et al. (1991) n = sigma1 |grad I|^2 + sigma2.
+   **Shiftable windows** (:func:`shiftable_windows`): each pixel then takes the estimate
+   of the best-fitting of its own window and the 4 windows ``shift_window`` px away, so a
+   pixel beside an occlusion edge, or beside a patch where brightness constancy fails,
+   is measured by a window that does not straddle it.
 3. **Coarse to fine** (:mod:`uavnav.pyramid`): Gaussian pyramid, warp by the current
    estimate, solve for the correction at each level; the coarsest level is initialised by
    the Kalman prediction or, where there is none, by a short plane sweep.
@@ -44,6 +48,7 @@ levels (0..255). ``T_world_cam`` (4, 4) maps camera points into any fixed world 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -265,6 +270,62 @@ def _centroid_corrected(rho: np.ndarray, info: np.ndarray, den: np.ndarray,
     return np.where(ok, rho - corr, rho).astype(np.float32)
 
 
+@nb.njit(cache=True, parallel=False)
+def _shiftable_kernel(rho, var, chi2, k, r_out, v_out, c_out):
+    h, w = rho.shape
+    for i in range(h):
+        for j in range(w):
+            best = chi2[i, j]
+            bi, bj = i, j
+            if not (math.isfinite(best) and math.isfinite(rho[i, j])):
+                best = math.inf
+            for q in range(4):
+                ii = i + (k if q == 0 else (-k if q == 1 else 0))
+                jj = j + (k if q == 2 else (-k if q == 3 else 0))
+                if ii < 0 or ii >= h or jj < 0 or jj >= w:
+                    continue
+                c = chi2[ii, jj]
+                if c < best and math.isfinite(rho[ii, jj]):
+                    best = c
+                    bi, bj = ii, jj
+            r_out[i, j] = rho[bi, bj]
+            v_out[i, j] = var[bi, bj]
+            c_out[i, j] = chi2[bi, bj]
+
+
+def shiftable_windows(rho: np.ndarray, var: np.ndarray, chi2: np.ndarray, shift: int):
+    """Shiftable windows: each pixel takes the estimate of the best-fitting of 5 windows.
+
+    The windowed solve assumes one inverse depth over the window; where the window
+    straddles an occlusion edge, or brightness constancy fails in part of it, its fit is
+    poor (large reduced chi-square) and its estimate mixes the two. Each pixel therefore
+    takes, of its own window and the 4 windows centred ``shift`` px away along the image
+    axes, the estimate (rho, variance, chi-square) of the one with the least reduced
+    chi-square (Kanade & Okutomi's adaptive windows in their simplest form; the shifted
+    estimates are the neighbours' own, so this costs one pass over the image).
+
+    Parameters
+    ----------
+    rho, var, chi2 : (H, W) float32
+        Windowed estimate (1/m), its variance (1/m^2) and the window's reduced chi-square;
+        NaN where there is no estimate.
+    shift : int
+        Offset of the shifted windows, pixels (0: no change).
+
+    Returns
+    -------
+    rho, var, chi2 : (H, W) float32 arrays, the selected window's values.
+    """
+    if shift <= 0:
+        return rho, var, chi2
+    rho = np.ascontiguousarray(rho, np.float32)
+    var = np.ascontiguousarray(var, np.float32)
+    chi2 = np.ascontiguousarray(chi2, np.float32)
+    out = [np.empty_like(rho) for _ in range(3)]
+    _shiftable_kernel(rho, var, chi2, int(shift), *out)
+    return tuple(out)
+
+
 def _pixel_grid(K: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     h, w = shape
     u = np.arange(w, dtype=np.float32)
@@ -329,6 +390,10 @@ class DirectSolver:
         gx = (x0 * bz - bx) * inv
         gy = (y0 * bz - by) * inv
         return u0, v0, gx, gy
+
+    def _scale(self, geo, rho):
+        """Local magnification of the warp 0 -> 1, m = Z0 / Z1."""
+        return geo[4] - rho * np.float32(self.b[2])
 
     def _sweep(self, lev, geo, stack0, rho_max):
         """Plane-sweep initialisation: per pixel, the candidate rho of least windowed SSD."""
@@ -396,7 +461,15 @@ class DirectSolver:
                 w0 = cv2.remap(lev.image0, u0, v0, interp, borderMode=cv2.BORDER_REPLICATE)
                 G = cv2.remap(grads0, u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                 wgx, wgy = G[..., 0], G[..., 1]
-            r = np.where(inside, w0 - I1, np.float32(np.nan))
+            I1m = I1
+            if final and p["blur_match"] > 0:
+                # the warp magnifies the reference's blur by m = Z0/Z1 (= d of _warp):
+                # blur the current image by sigma_psf^2 (m^2 - 1) to match (heat equation)
+                m = self._scale(geo, rho)
+                s2c = np.clip(np.float32(p["blur_match"]) * (m * m - 1), 0, 1.0)
+                lap = cv2.Laplacian(I1, cv2.CV_32F, borderType=cv2.BORDER_REPLICATE)
+                I1m = I1 + np.float32(0.5) * s2c * lap
+            r = np.where(inside, w0 - I1m, np.float32(np.nan))
             J = wgx * (lev.K[0, 0] * gx) + wgy * (lev.K[1, 1] * gy)
             n = simoncelli_noise(wgx * wgx + wgy * wgy, s1, s2)
             ok = np.isfinite(r) & np.isfinite(J)
@@ -432,6 +505,8 @@ class DirectSolver:
                 chi2 = (np.maximum(s_qq - n64 * n64 / d64, 0.0) /
                         np.maximum(_blur(ok.astype(np.float32)), 1e-3)).astype(np.float32)
                 chi2 /= np.float32(1.0 - float(_K5SQ.sum()) ** 2)
+            if p["shift_window"] > 0:
+                rho_new, var, chi2 = shiftable_windows(rho_new, var, chi2, int(p["shift_window"]))
             var = var * np.maximum(chi2, 1.0) * np.float32(p["var_scale"])
             good = (den > p["min_information"]) & np.isfinite(rho_new) & np.isfinite(var)
             good &= (rho_new > -0.2 * rho_max) & (rho_new < rho_max)
@@ -615,10 +690,11 @@ DEFAULTS = dict(
     iterations=(1, 2, 2, 3),  # Gauss-Newton iterations per level, finest first
     sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
     sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
-    var_scale=2.2,         # correlated residuals (interpolation, pyramid blur, the error
+    var_scale=2.4,         # correlated residuals (interpolation, pyramid blur, the error
                            # floor that a longer baseline does not shrink); set on simulator
                            # truth for a 2-sigma calibration >= 92 % (benchmarks/bench_depth.py:
-                           # 92.4 % / 92.8 % with reference_lag 2 and Lanczos resampling)
+                           # 93.2 % / 92.1 % with reference_lag 2, Lanczos resampling and
+                           # shiftable windows; 2.2 gave 92.7 / 91.5 %)
     damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
     min_information=1e-9,  # minimum window information (1/rho^2 units)
     depth_min=2.0,         # m; rho_max = 1/depth_min
@@ -650,6 +726,16 @@ DEFAULTS = dict(
                                 # 2.03 -> 1.97 %, coverage 73.6 -> 73.8 % / 67.8 -> 71.7 %,
                                 # but the risk map does not gain (88.4 -> 87.7 % / 82.9 ->
                                 # 82.9 % detection) and measure costs +1.4 ms: off
+    blur_match=0.0,        # px^2, sigma_psf^2 of the camera's blur: the warp magnifies the
+                           # reference's blur by m = Z0/Z1, so the current image is blurred by
+                           # sigma_psf^2 (m^2 - 1) to match (0 = off). Measured at 2 px^2,
+                           # before shiftable windows: 60-80 m error 5.1 -> 4.9 %, map
+                           # detection +1.0 / +0.4 points (samples / long): small, off
+    shift_window=3,        # px: each pixel takes the best-fitting of its own window and the 4
+                           # windows this far away (shiftable_windows; 0 = off). Measured
+                           # (bench_depth.py): median error 2.36 -> 2.06 % / 1.91 -> 1.74 %,
+                           # coverage 74.0 -> 77.8 % / 71.2 -> 74.0 %; 95th percentile at
+                           # 30-40 m 23 -> 13 % (samples); shifts 2-6 px tried, 3-4 best
     reference_lag=2,       # measure against the image this many frames back (the filter
                            # still predicts frame to frame): twice the parallax for far
                            # pixels, at no extra cost (1: consecutive frames)
