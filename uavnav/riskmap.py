@@ -39,9 +39,11 @@ to use costs nothing.
 
 Skipping large σ matters: the expected evidence that (5) gives a cell truly holding the
 surface (measured s ~ N(+1 m, σ²)) turns negative when σ grows too large — for ξ = 3 m
-near σ = 4.5 m at R_0 = 0.3 and σ = 2.2 m at R_0 = 0.5 — so ``sigma_max`` (4 m by
-default, suited to the DEM prior whose R_0 is 0.05-0.4 in the air) should be about
-2 m with a flat prior of 0.5.
+near σ = 4.5 m at R_0 = 0.3 and σ = 2.2 m at R_0 = 0.5 (later at the smaller R_0 of
+most cells in the air) — so ``sigma_max`` (5 m with the DEM prior, whose R_0 is
+0.05-0.4 in the air, in ``build-riskmap``; measured on the benchmark flights: 4 → 5 m
+gives +0.7 / +0.9 points of detection for +0.19 / +0.08 of false alarms, 6 m takes the
+samples' false alarms past 1 %) should be about 2 m with a flat prior of 0.5.
 
 Engineering additions the paper leaves out (REFERENCE §3): p is clamped to
 ``[p_min, p_max]`` so one frame cannot make a cell certain, the map's log-odds are
