@@ -457,3 +457,29 @@ def test_too_uncertain_depth_is_no_depth():
     np.testing.assert_array_equal(out[0][0], out[1][0])
     # and the frustum block stops at the farthest usable surface, not at the vague ones
     assert out[0][1].block == out[1][1].block
+
+
+def test_early_hidden_test_changes_nothing(monkeypatch):
+    """The per-tile "hidden behind every usable surface" test skips work, not information."""
+    import uavnav.riskmap as riskmap
+
+    spec = cell_grid(-10.0, -40.0, -40.0, 60, 40, 34, cell=2.0)
+    rng = np.random.default_rng(5)
+    prior = rng.uniform(0.05, 0.5, spec.shape).astype(np.float32)
+    T = look_at((-8.0, -10.0, 20.0), (60.0, 5.0, 0.0))
+    depth = render_depth(T, [(30.0, -6.0, 0.0, 34.0, 2.0, 14.0)], ground_z=0.0)
+    var = (0.02 + (0.03 * np.where(np.isfinite(depth), depth, 0)) ** 2).astype(np.float32)
+    var[rng.random(var.shape) < 0.05] = 30.0  # some too vague pixels
+    depth[rng.random(depth.shape) < 0.05] = np.nan
+    cov = np.diag([0.2, 0.2, 0.1, 1e-5, 1e-5, 4e-5])
+    out = {}
+    for tile in (0, 8):
+        monkeypatch.setattr(riskmap, "HIDDEN_TILE", tile)
+        rm = RiskMap(spec, prior, xi=3.0, max_range=150.0)
+        st = rm.update(depth, var, K_TEST, T, pose_sigma=cov)
+        out[tile] = (rm.logodds.copy(), rm.observations.copy(), st)
+    np.testing.assert_array_equal(out[0][0], out[8][0])
+    np.testing.assert_array_equal(out[0][1], out[8][1])
+    assert out[8][2].cells_changed == out[0][2].cells_changed
+    # the ground hides the lower layers: most of them are never sampled
+    assert out[8][2].cells_measured < 0.8 * out[0][2].cells_measured

@@ -270,7 +270,24 @@ def _centroid_corrected(rho: np.ndarray, info: np.ndarray, den: np.ndarray,
     return np.where(ok, rho - corr, rho).astype(np.float32)
 
 
-@nb.njit(cache=True, parallel=False)
+def _window_chi2(r, J, Jn, n, ok, rho):
+    """Reduced chi-square of each window's fit (the Birge ratio), (H, W) float32.
+
+    The windowed residual of the centre's hypothesis rho_i (not of each pixel's own
+    estimate): sum w (q_j + J_j rho_i)^2 / n_j at the optimum, with q = r - J rho_c, is
+    S_qq - num^2 / den; it is large where the window straddles two surfaces (occlusion
+    boundaries) or brightness constancy fails.
+    """
+    q = (r - J * rho).astype(np.float64)
+    d64 = _blur64(J.astype(np.float64) * Jn)
+    n64 = _blur64(-q * Jn)
+    s_qq = _blur64(q * q / n)
+    chi2 = (np.maximum(s_qq - n64 * n64 / d64, 0.0) /
+            np.maximum(_blur(ok.astype(np.float32)), 1e-3)).astype(np.float32)
+    return chi2 / np.float32(1.0 - float(_K5SQ.sum()) ** 2)
+
+
+@nb.njit(cache=True)
 def _shiftable_kernel(rho, var, chi2, k, r_out, v_out, c_out):
     h, w = rho.shape
     for i in range(h):
@@ -494,17 +511,7 @@ class DirectSolver:
             # final measurement at the finest level: sandwich variance and Birge ratio
             with np.errstate(divide="ignore", invalid="ignore"):
                 var = _blur(jj, _K5SQ) / (den * den)
-                # windowed residual of the centre's hypothesis rho_i (not of each pixel's own
-                # estimate): sum w (q_j + J_j rho_i)^2 / n_j at the optimum, with
-                # q = r - J rho_c, is S_qq - num^2 / den; it is large where the window
-                # straddles two surfaces (occlusion boundaries) or brightness constancy fails.
-                q = (r - J * rho).astype(np.float64)
-                d64 = _blur64(J.astype(np.float64) * Jn)
-                n64 = _blur64(-q * Jn)
-                s_qq = _blur64(q * q / n)
-                chi2 = (np.maximum(s_qq - n64 * n64 / d64, 0.0) /
-                        np.maximum(_blur(ok.astype(np.float32)), 1e-3)).astype(np.float32)
-                chi2 /= np.float32(1.0 - float(_K5SQ.sum()) ** 2)
+                chi2 = _window_chi2(r, J, Jn, n, ok, rho)
             if p["shift_window"] > 0:
                 rho_new, var, chi2 = shiftable_windows(rho_new, var, chi2, int(p["shift_window"]))
             var = var * np.maximum(chi2, 1.0) * np.float32(p["var_scale"])
