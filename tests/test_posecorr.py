@@ -88,12 +88,40 @@ def test_terrain_navigator_recovers_an_injected_position_offset(sample_truth):
         T_odom = t.T_map_cam[i].copy()
         T_odom[:3, 3] += shift
         fix = nav.update(t.stamps[i], d, var, t.K, T_odom)
-        assert fix.updated and fix.n_points > 1000
+        # white 2 % noise per pixel makes the normals of far points noisy: the ground-like
+        # test keeps fewer of them than of the estimator's (spatially smooth) depth errors
+        assert fix.updated and fix.n_points > 500
     err = nav.offset + shift
     assert np.all(np.abs(err) < 0.25), err
     T_c, cov = nav.correct(T_odom, np.eye(6))
     np.testing.assert_allclose(T_c[:3, 3], t.T_map_cam[i][:3, 3] + err)
     assert np.all(np.diag(cov)[:3] >= nav.floor**2) and np.all(np.diag(cov)[3:] == 1)
+
+
+def test_terrain_navigator_keeps_ground_points_and_drops_walls(sample_truth):
+    """The ground-like test (normal within max_tilt of the vertical) on true depth: points
+    on obstacle sides below the obstacle margin (0.3-1.5 m above the terrain, which the
+    margin alone keeps) are dropped, points on the terrain kept."""
+    t = sample_truth
+    nav = TerrainNavigator(t.world.terrain, warmup=0.0)
+    low_kept, terr_kept = [], []
+    for i in (20, 40):
+        d = t.depth(i).astype(np.float32)
+        vi, ui, rays = nav._grid(t.K, d.shape)
+        T = t.T_map_cam[i]
+        X = (rays * d[vi, ui, None]) @ T[:3, :3].T + T[:3, 3]
+        fin = np.isfinite(X).all(axis=1)
+        hag = np.full(len(X), np.nan)
+        hag[fin] = X[fin, 2] - t.ground(X[fin, 0], X[fin, 1])
+        keep = nav._ground_like(d, t.K, T[:3, :3], vi, ui)
+        low = fin & (hag > 0.3) & (hag < 1.5)
+        terr = fin & (np.abs(hag) < 0.05)
+        low_kept.append(keep[low])
+        terr_kept.append(keep[terr])
+    low_kept, terr_kept = np.concatenate(low_kept), np.concatenate(terr_kept)
+    assert low_kept.size > 30 and terr_kept.size > 3000
+    assert low_kept.mean() < 0.2
+    assert terr_kept.mean() > 0.8
 
 
 def test_terrain_navigator_predicts_only_without_usable_depth(sample_truth):

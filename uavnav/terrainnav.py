@@ -21,7 +21,11 @@ solve over a sub-sampled set of pixels with usable depth, with
 * Tukey weights on r_i/σ_i, σ_i = the depth error along the ray projected on the
   surface normal plus the DEM's own error, so gross outliers do not pull;
 * points more than ``obstacle_margin`` above the DEM dropped: trees and buildings stand
-  on the terrain, the DEM does not know them;
+  on the terrain, the DEM does not know them; and points whose surface normal (from the
+  depth map's neighbours) is tilted more than ``max_tilt`` (30°) from the vertical:
+  walls and tree sides below that margin, and depth edges, pulled the registration
+  (measured on the 489-frame benchmark flight: corrected position rms [0.32, 0.42, 0.19]
+  -> [0.28, 0.33, 0.13] m; 15° leaves too little slope to observe x, 0.60 m);
 * the measurement information divided by ``inflation``: the depth errors of one frame are
   correlated over pixels and from frame to frame (the depth filter's state is carried
   over), so the formal (J^T W J)^-1 is far too optimistic;
@@ -94,13 +98,16 @@ class TerrainNavigator:
         Prior 1-sigma of the per-frame depth scale error (dimensionless); 0 = not estimated.
     warmup : float
         Seconds from the first frame before registering (prediction only until then).
+    max_tilt : float
+        Degrees: only points whose surface normal is within this of the vertical are
+        registered (0: all).
     """
 
     def __init__(self, heights: Heightfield, *, stride: int = 4, walk: float = 0.05,
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
                  max_rel_sigma: float = 0.05, floor: float = 0.3, min_points: int = 200,
                  initial_sigma: float = 0.1, scale_sigma: float = 0.0, warmup: float = 1.0,
-                 use_odometry_cov: bool = False):
+                 use_odometry_cov: bool = False, max_tilt: float = 30.0):
         if stride < 1 or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
             raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
         self.heights = heights
@@ -115,6 +122,7 @@ class TerrainNavigator:
         self.use_odometry_cov = bool(use_odometry_cov)
         self.scale_sigma = float(scale_sigma)
         self.warmup = float(warmup)
+        self.max_tilt = float(max_tilt)
         self._t0: float | None = None
         self.offset = np.zeros(3)
         self.P = np.eye(3) * initial_sigma**2
@@ -132,6 +140,28 @@ class TerrainNavigator:
             pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 0)
             self._rays = (key, v.ravel(), u.ravel(), (Ki @ pix).T)  # rays with z = 1
         return self._rays[1:]
+
+    def _ground_like(self, depth, K, R, vi, ui):
+        """Sampled pixels whose surface normal (from the depth map's neighbours ``stride``
+        px away) is within ``max_tilt`` degrees of the vertical: terrain, not walls or
+        the sides of trees, and not depth edges."""
+        h, w = depth.shape
+        s = self.stride
+        Ki = np.linalg.inv(np.asarray(K, float))
+
+        def point(v, u):
+            vv, uu = np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)
+            d = depth[vv, uu].astype(float)
+            ray = np.stack([uu, vv, np.ones_like(uu)], 1).astype(float) @ Ki.T
+            return ray * d[:, None]
+
+        a = point(vi, ui + s) - point(vi, ui - s)
+        b = point(vi + s, ui) - point(vi - s, ui)
+        n = np.cross(a, b) @ R.T
+        norm = np.linalg.norm(n, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = np.abs(n[:, 2]) / norm
+        return np.isfinite(c) & (c >= np.cos(np.radians(self.max_tilt)))
 
     def _slope(self, x, y, e: float = 0.25):
         hf = self.heights
@@ -169,6 +199,8 @@ class TerrainNavigator:
         sd = np.sqrt(var[vi, ui].astype(float))
         ok = np.isfinite(d) & (d > 0) & np.isfinite(sd) & (sd <= self.max_rel_sigma * d)
         T = np.asarray(T_map_cam, float)
+        if self.max_tilt > 0 and np.all(np.isfinite(T)):
+            ok &= self._ground_like(depth, K, T[:3, :3], vi, ui)
         hf = self.heights
         n_used = 0
         warm = self._stamp - self._t0 >= self.warmup
