@@ -459,8 +459,10 @@ def test_too_uncertain_depth_is_no_depth():
     assert out[0][1].block == out[1][1].block
 
 
-def test_early_hidden_test_changes_nothing(monkeypatch):
-    """The per-tile "hidden behind every usable surface" test skips work, not information."""
+@pytest.mark.parametrize("holes", [True, False])
+def test_early_tile_tests_change_nothing(monkeypatch, holes):
+    """The per-tile tests ("hidden behind every usable surface", "far in front of every
+    surface") skip work, not information: the same map, bit for bit."""
     import uavnav.riskmap as riskmap
 
     spec = cell_grid(-10.0, -40.0, -40.0, 60, 40, 34, cell=2.0)
@@ -469,8 +471,9 @@ def test_early_hidden_test_changes_nothing(monkeypatch):
     T = look_at((-8.0, -10.0, 20.0), (60.0, 5.0, 0.0))
     depth = render_depth(T, [(30.0, -6.0, 0.0, 34.0, 2.0, 14.0)], ground_z=0.0)
     var = (0.02 + (0.03 * np.where(np.isfinite(depth), depth, 0)) ** 2).astype(np.float32)
-    var[rng.random(var.shape) < 0.05] = 30.0  # some too vague pixels
-    depth[rng.random(depth.shape) < 0.05] = np.nan
+    if holes:  # (without them, most tiles take the "far in front" path)
+        var[rng.random(var.shape) < 0.05] = 30.0  # some too vague pixels
+        depth[rng.random(depth.shape) < 0.05] = np.nan
     cov = np.diag([0.2, 0.2, 0.1, 1e-5, 1e-5, 4e-5])
     out = {}
     for tile in (0, 8):

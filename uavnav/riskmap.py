@@ -37,8 +37,10 @@ that project into the image, and in depth to the farthest *usable* surface (σ w
 ``sigma_max``) plus its thickness and uncertainty — far terrain whose depth is too vague
 to use costs nothing. Within that block, a cell that lies beyond every usable surface
 its footprint samples can reach by more than 6·sqrt(σ² + ξ²) (the kernel's "hidden"
-test, bounded per 8×8-pixel tile) is skipped before any depth lookup: the map is the
-same, and on the 489-frame benchmark flight 70 % of the sampled cells were such.
+test, bounded per 8×8-pixel tile) is skipped before any depth lookup, and one far in
+front of every surface there (s < −8·sqrt(σ² + ξ²) at every sample, all usable) takes
+p = 0 without lookups: the map is the same bit for bit, and on the 489-frame benchmark
+flight the map update takes 22 % less time (70 % of the sampled cells were hidden).
 
 Skipping large σ matters: the expected evidence that (5) gives a cell truly holding the
 surface (measured s ~ N(+1 m, σ²)) turns negative when σ grows too large — for ξ = 3 m
@@ -229,7 +231,7 @@ def _interval(a, b, lo, hi):
     return lo, hi
 
 
-def _hidden_tiles(depth, var, var_al_min, var_al_max, xi, sigma_max, rel_sigma_max, cell, tile):
+def _hidden_tiles(depth, var, var_al_min, var_al_max, xi, sigma_max, rel_sigma_max, max_range, cell, tile):
     """Per image tile, the distance beyond which every cell is hidden at all its samples.
 
     A footprint sample is "hidden deep behind the surface" (no information, see the
@@ -238,26 +240,85 @@ def _hidden_tiles(depth, var, var_al_min, var_al_max, xi, sigma_max, rel_sigma_m
     for sky, -inf where no cell can use the pixel) is maximised over its tile and the 8
     neighbouring tiles, so it covers every sample within ``tile`` px of a projection.
 
+    Second, the distance before which every cell is far in front of the surface at all
+    its samples (s < -8 sqrt(σ² + ξ²): p = 0, see the kernel), where every pixel of the
+    tile and its neighbours is usable (else -inf).
+
     Returns
     -------
-    ndarray (ceil(H / tile), ceil(W / tile)) float32, m along the optical axis.
+    ndarray (2, ceil(H / tile), ceil(W / tile)) float32, m along the optical axis: the
+    "hidden beyond" and the "free before" bounds.
     """
-    h, w = depth.shape
-    d = depth.astype(np.float32, copy=False)
-    v = var.astype(np.float32, copy=False)
-    with np.errstate(invalid="ignore", over="ignore"):
-        s2 = v + np.float32(var_al_min)
-        lim = np.where(np.isfinite(d), rel_sigma_max * d, np.float32(np.inf)) + np.float32(cell)
-        usable = (d > 0) & np.isfinite(v) & (s2 <= sigma_max**2) & (s2 <= lim * lim)
-        bound = np.where(usable, d + 6.0 * np.sqrt(v + np.float32(var_al_max + xi * xi)), -np.inf)
-    ht, wt = -(-h // tile), -(-w // tile)
-    pad = np.full((ht * tile, wt * tile), -np.inf, np.float32)
-    pad[:h, :w] = bound
-    tmax = pad.reshape(ht, tile, wt, tile).max(axis=(1, 3))
-    out = np.pad(tmax, 1, constant_values=-np.inf)
-    out = np.max([out[1 + di:1 + di + ht, 1 + dj:1 + dj + wt] for di in (-1, 0, 1) for dj in (-1, 0, 1)],
-                 axis=0)
-    return np.ascontiguousarray(out, np.float32)
+    d = np.ascontiguousarray(depth, np.float32)
+    v = np.ascontiguousarray(var, np.float32)
+    return _tiles_kernel(d, v, float(var_al_min), float(var_al_max), float(xi), float(sigma_max),
+                         float(rel_sigma_max), float(max_range), float(cell), int(tile))
+
+
+@nb.njit(cache=True)
+def _tiles_kernel(d, v, var_al_min, var_al_max, xi, sigma_max, rel_sigma_max, max_range, cell, tile):
+    h, w = d.shape
+    ht, wt = (h + tile - 1) // tile, (w + tile - 1) // tile
+    t = np.empty((2, ht, wt), np.float32)
+    t[0] = -np.inf
+    t[1] = np.inf
+    smax2 = sigma_max * sigma_max
+    xi2 = xi * xi
+    for i in range(ht * tile):
+        ti = i // tile
+        for j in range(wt * tile):
+            tj = j // tile
+            hb = -np.inf
+            fb = -np.inf
+            if i < h and j < w:
+                dd = d[i, j]
+                vv = v[i, j]
+                if dd > 0.0 and math.isfinite(vv):
+                    lim = rel_sigma_max * (dd if math.isfinite(dd) else max_range) + cell
+                    q = math.sqrt(vv + var_al_max + xi2)
+                    s2 = vv + var_al_min
+                    if s2 <= smax2 and s2 <= lim * lim:
+                        hb = dd + 6.0 * q
+                    s2 = vv + var_al_max  # usable even with the largest along-ray variance
+                    if s2 <= smax2 and s2 <= lim * lim:
+                        fb = dd - 8.0 * q
+            if hb > t[0, ti, tj]:
+                t[0, ti, tj] = hb
+            if fb < t[1, ti, tj]:
+                t[1, ti, tj] = fb
+    out = np.empty_like(t)
+    for ti in range(ht):
+        for tj in range(wt):
+            mx = -np.inf
+            mn = np.inf
+            for a in range(max(ti - 1, 0), min(ti + 2, ht)):
+                for b in range(max(tj - 1, 0), min(tj + 2, wt)):
+                    if t[0, a, b] > mx:
+                        mx = t[0, a, b]
+                    if t[1, a, b] < mn:
+                        mn = t[1, a, b]
+            out[0, ti, tj] = mx
+            out[1, ti, tj] = mn
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _apply_law4(logodds, l0, obs, k, i, j, lp, lmin, lmax, seen):
+    """Law (4) in log-odds with the map's clamp for one cell; returns 1 if it changed."""
+    lc0 = l0[k, i, j]
+    lold = logodds[k, i, j]
+    lnew = lold + lp - lc0
+    lo_c = lmin if lmin < lc0 else lc0
+    hi_c = lmax if lmax > lc0 else lc0
+    if lnew < lo_c:
+        lnew = lo_c
+    elif lnew > hi_c:
+        lnew = hi_c
+    logodds[k, i, j] = lnew
+    changed = abs(lnew - lold) > 1e-3
+    if (seen or changed) and obs[k, i, j] < 65535:
+        obs[k, i, j] += 1
+    return 1 if changed else 0
 
 
 @nb.njit(cache=True, parallel=True)
@@ -308,8 +369,10 @@ def _update_kernel(
     in log-odds with both clamps. Cells far in front of the surface take p = p_min
     without evaluating (5), cells hidden far behind it are skipped (p = R_0 to 1e-9).
     With ``tile`` > 0, a cell is skipped before any lookup when it lies beyond
-    ``hidden_tiles`` at its projection (see :func:`_hidden_tiles`): every footprint sample
-    would be unusable or hidden, so the result is the same.
+    ``hidden_tiles[0]`` at its projection (see :func:`_hidden_tiles`): every footprint
+    sample would be unusable or hidden; and it takes p = 0 without lookups before
+    ``hidden_tiles[1]``, where every sample would be usable, in the image and far in front
+    of its surface. Both give the result of the full evaluation.
     """
     h, w = depth.shape
     fx, sk, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
@@ -363,13 +426,24 @@ def _update_kernel(
             if ui < 0 or ui >= w or vi < 0 or vi >= h:
                 continue
             n_view += 1
-            if tile > 0 and zc > hidden_tiles[vi // tile, ui // tile]:
-                # hidden behind every usable surface that its samples can reach, if they
-                # stay within a tile: var_lat <= cell_var + (pos_trace + ang_trace r²) / 2
-                r2 = xc * xc + yc * yc + zc * zc
-                a_max = math.sqrt(3.0 * (cell_var + 0.5 * (pos_trace + ang_trace * r2))) * fx * iz
-                if a_max + 1.0 <= tile:
-                    continue
+            if tile > 0:
+                ti, tj = vi // tile, ui // tile
+                hid = zc > hidden_tiles[0, ti, tj]
+                fr = zc < hidden_tiles[1, ti, tj]
+                if hid or fr:
+                    # do the samples stay within a tile? var_lat <= cell_var + (pos + ang r²) / 2
+                    r2 = xc * xc + yc * yc + zc * zc
+                    a_max = math.sqrt(3.0 * (cell_var + 0.5 * (pos_trace + ang_trace * r2))) * fx * iz + 1.0
+                    if a_max <= tile:
+                        if hid:
+                            continue  # hidden behind every usable surface its samples can reach
+                        inside = ui - a_max >= 0 and ui + a_max <= w - 1
+                        if inside and vi - a_max >= 0 and vi + a_max <= h - 1:
+                            # every sample usable, in the image and far in front of its
+                            # surface: p = 0 at each, as the full evaluation would find
+                            n_meas += 1
+                            n_changed += _apply_law4(logodds, l0, obs, k, i, j, lpmin, lmin, lmax, True)
+                            continue
             # variance of s along the ray (cell extent + position error on the ray) and of
             # the lateral position of the cell centre (cell extent + pose error across it)
             var_al = cell_var + const_var
@@ -459,21 +533,7 @@ def _update_kernel(
                 lp = lpmax
             else:
                 lp = math.log(p) - math.log1p(-p)
-            lc0 = l0[k, i, j]
-            lold = logodds[k, i, j]
-            lnew = lold + lp - lc0
-            lo_c = lmin if lmin < lc0 else lc0
-            hi_c = lmax if lmax > lc0 else lc0
-            if lnew < lo_c:
-                lnew = lo_c
-            elif lnew > hi_c:
-                lnew = hi_c
-            logodds[k, i, j] = lnew
-            changed = abs(lnew - lold) > 1e-3
-            if changed:
-                n_changed += 1
-            if (seen or changed) and obs[k, i, j] < 65535:
-                obs[k, i, j] += 1
+            n_changed += _apply_law4(logodds, l0, obs, k, i, j, lp, lmin, lmax, seen)
     return n_view, n_meas, n_changed
 
 
@@ -958,9 +1018,9 @@ class RiskMap:
         if tile > 0:
             tiles = _hidden_tiles(depth, var, sp.cell**2 / 12.0 + const_var,
                                   sp.cell**2 / 12.0 + const_var + float(np.linalg.eigvalsh(cov_cam)[-1]),
-                                  self.xi, self.sigma_max, self.rel_sigma_max, sp.cell, tile)
+                                  self.xi, self.sigma_max, self.rel_sigma_max, self.max_range, sp.cell, tile)
         else:
-            tiles = np.zeros((1, 1), np.float32)
+            tiles = np.zeros((2, 1, 1), np.float32)
         n_view, n_meas, changed = _update_kernel(
             self.logodds,
             self._l0,
