@@ -87,7 +87,11 @@ class TerrainNavigator:
     obstacle_margin : float
         Points higher than this (m) above the DEM (plus 2σ) are not terrain.
     max_rel_sigma : float
-        Depth pixels with σ_d > this × depth are not used.
+        Depth pixels with σ_d > this × depth are not used. The depth errors are
+        correlated over the image, so fewer, better points beat more, worse ones: 0.05 ->
+        0.03 took the 489-frame benchmark flight's corrected position rms from
+        [0.28, 0.33, 0.13] to [0.29, 0.26, 0.12] m and its map detection from 87.79 % to
+        89.23 % (0.02 leaves too little slope to observe x: 0.60 m).
     floor : float
         1-sigma (m) added to the corrected position's stated covariance.
     min_points : int
@@ -105,7 +109,7 @@ class TerrainNavigator:
 
     def __init__(self, heights: Heightfield, *, stride: int = 4, walk: float = 0.05,
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
-                 max_rel_sigma: float = 0.05, floor: float = 0.3, min_points: int = 200,
+                 max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 200,
                  initial_sigma: float = 0.1, scale_sigma: float = 0.0, warmup: float = 1.0,
                  use_odometry_cov: bool = False, max_tilt: float = 30.0):
         if stride < 1 or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
