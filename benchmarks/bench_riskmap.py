@@ -486,7 +486,7 @@ def main(argv=None) -> int:
     ap.add_argument("--xi", type=float, default=3.0)
     ap.add_argument("--max-range", type=float, default=150.0)
     ap.add_argument("--sigma-max", type=float, default=None,
-                    help="as build-riskmap --sigma-max (m); default 5 with the DEM prior, 2 without")
+                    help="as build-riskmap --sigma-max (m); default 4 with the DEM prior, 2 without")
     ap.add_argument("--route", default=None,
                     help="route.geojson: size the grid on its corridor, as build-riskmap --route")
     ap.add_argument(

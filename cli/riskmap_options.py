@@ -118,7 +118,7 @@ _OPTIONS = [
         "--sigma-max",
         type=click.FloatRange(min=0, min_open=True),
         default=None,
-        help="Skip depth pixels whose standard deviation exceeds this (m). Default: 5 with the DEM prior, "
+        help="Skip depth pixels whose standard deviation exceeds this (m). Default: 4 with the DEM prior, "
         "2 with a flat --prior (beyond, a vague depth votes 'free' even on the surface).",
     ),
     click.option(

@@ -171,6 +171,25 @@ def test_edge_variance_covers_a_depth_step_and_ignores_slopes_and_noise():
     assert np.all(edge_variance(step, 0, 0.5, 0.2) == 0)
 
 
+def test_edge_variance_near_side_keeps_a_small_window():
+    # step 0.05 (20 m, near) | 0.02 (50 m, far) at column 30; with near_radius 1 the near
+    # side is vague only within 1 px of the jump, the far side (where the near surface
+    # bleeds) still within r px
+    h, w, r = 20, 60, 4
+    step = np.where(np.arange(w)[None, :] < 30, 0.05, 0.02).astype(np.float32) * np.ones((h, 1), np.float32)
+    var = np.full((h, w), 1e-8)
+    ev0 = edge_variance(step, r, 0.5, 0.2, var)
+    ev1 = edge_variance(step, r, 0.5, 0.2, var, near_radius=1)
+    cols = np.arange(w)
+    far_side = (cols >= 30) & (cols < 30 + r)
+    np.testing.assert_array_equal(ev1[:, far_side], ev0[:, far_side])
+    near_keep = (cols >= 29) & (cols < 30)          # within 1 px of the jump
+    near_free = (cols >= 30 - r) & (cols < 29)      # farther in on the near side
+    np.testing.assert_allclose(np.sqrt(ev1[:, near_keep]), 0.015, rtol=1e-4)
+    assert np.all(ev1[:, near_free] == 0) and np.all(ev0[:, near_free] > 0)
+    assert np.all(ev1[:, cols >= 30 + r] == 0)
+
+
 def test_kalman_variance_shrinks_as_predicted():
     rng = np.random.default_rng(2)
     n_pix, n_meas = 20000, 12

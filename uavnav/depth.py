@@ -181,7 +181,8 @@ def pose_variance(x, y, gx, gy, rho, sigma_t: float, sigma_r: float) -> np.ndarr
 
 
 def edge_variance(rho: np.ndarray, radius: int, scale: float, min_jump: float,
-                  var: np.ndarray | None = None, noise_gate: float = 5.0) -> np.ndarray:
+                  var: np.ndarray | None = None, noise_gate: float = 5.0,
+                  near_radius: int = 0) -> np.ndarray:
     """Inverse-depth variance at occlusion edges, (scale * local range of rho)^2.
 
     Near a depth discontinuity the windowed, coarse-to-fine estimate mixes the two
@@ -196,10 +197,18 @@ def edge_variance(rho: np.ndarray, radius: int, scale: float, min_jump: float,
     (the range of the window's random errors alone, about +-2.5 sigma for 81 pixels),
     ``scale`` 0.5 puts the whole range within 2 sigma.
 
+    The bleeding goes one way, from the near surface onto the far one: with shiftable
+    windows (:func:`shiftable_windows`) a pixel on the near side of a jump is measured by
+    a window on its own surface. With ``near_radius`` > 0, pixels on the near side (rho in
+    the top quarter of the neighbourhood's range) take the range over the smaller
+    (2 near_radius + 1)^2 window instead, so the obstacle's own rays at its silhouette keep
+    a usable sigma while the background beside it stays vague.
+
     Parameters
     ----------
     rho : (H, W) inverse depth (1/m), NaN where unknown (ignored in the window).
     radius : int, pixels (0 disables the term). scale, min_jump, noise_gate : float.
+    near_radius : int, pixels (0: the near side as the far side).
     var : (H, W) variance of rho (1/m^2), optional: the noise gate.
 
     Returns
@@ -217,7 +226,12 @@ def edge_variance(rho: np.ndarray, radius: int, scale: float, min_jump: float,
         gate = np.float32(min_jump) * hi
         if var is not None:
             gate = gate + np.float32(noise_gate) * np.sqrt(np.asarray(var, np.float32))
-        spread[~(spread > gate)] = 0.0
+        jump = spread > gate
+        spread[~jump] = 0.0
+        if 0 < near_radius < radius:
+            near = jump & (hi - rho < np.float32(0.25) * (hi - lo))
+            small = edge_variance(rho, near_radius, 1.0, min_jump, var, noise_gate)
+            spread = np.where(near, np.sqrt(small), spread).astype(np.float32)
     return (np.float32(scale) * spread) ** 2
 
 
@@ -697,11 +711,12 @@ DEFAULTS = dict(
     iterations=(1, 2, 2, 3),  # Gauss-Newton iterations per level, finest first
     sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
     sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
-    var_scale=2.4,         # correlated residuals (interpolation, pyramid blur, the error
+    var_scale=2.6,         # correlated residuals (interpolation, pyramid blur, the error
                            # floor that a longer baseline does not shrink); set on simulator
                            # truth for a 2-sigma calibration >= 92 % (benchmarks/bench_depth.py:
-                           # 93.2 % / 92.1 % with reference_lag 2, Lanczos resampling and
-                           # shiftable windows; 2.2 gave 92.7 / 91.5 %)
+                           # 93.2 % / 92.2 % with reference_lag 2, Lanczos resampling,
+                           # shiftable windows and the near-side edge term; 2.4 gave 92.8 /
+                           # 91.7 %)
     damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
     min_information=1e-9,  # minimum window information (1/rho^2 units)
     depth_min=2.0,         # m; rho_max = 1/depth_min
@@ -720,6 +735,10 @@ DEFAULTS = dict(
     edge_radius=4,         # px (full resolution): neighbourhood of the occlusion-edge term
     edge_scale=0.5,        # sigma_rho >= edge_scale * (max - min of rho in that neighbourhood)
     edge_min_jump=0.2,     # ... where max - min exceeds this fraction of max (a discontinuity)
+    edge_near_radius=1,    # px: on the near side of a jump, the range over this smaller window
+                           # (edge_variance). Measured (map, samples / long, sigma_max 4):
+                           # detection 89.90 -> 90.89 % / 88.38 -> 90.34 %, false alarms
+                           # 0.77 -> 0.98 % / 0.60 -> 0.83 % (0: symmetric, as before)
     warp_interpolation="lanczos",  # resampling of the reference image at the finest level
                                    # (its gradients stay bilinear): "lanczos" (8x8), "cubic"
                                    # or "linear". Bilinear pulls sub-pixel positions towards
@@ -1011,7 +1030,7 @@ class DepthEstimator:
         rho, var, a, b = self._state
         ok = np.isfinite(rho) & (a >= p["min_inliers"]) & (rho > 0)
         var = var + edge_variance(np.where(ok, rho, np.nan), p["edge_radius"], p["edge_scale"],
-                                  p["edge_min_jump"], var)
+                                  p["edge_min_jump"], var, near_radius=p["edge_near_radius"])
         ok &= np.sqrt(var) < p["max_rel_sigma"] * rho
         rho_o = np.where(ok, rho, np.nan).astype(np.float32)
         var_o = np.where(ok, var, np.nan).astype(np.float32)

@@ -60,7 +60,7 @@ class RiskMapConfig:
         Useful camera range (m along the optical axis); the grid around a trajectory
         extends this far.
     sigma_max : float, optional
-        Depth pixels with a larger standard deviation (m) are skipped. None: 5 with the
+        Depth pixels with a larger standard deviation (m) are skipped. None: 4 with the
         DEM prior, 2 with a flat prior.
     z_margin : float
         The altitude axis extends this far (m) above the highest flight altitude.
@@ -206,7 +206,7 @@ def build_riskmap(
         prior_desc = f"flat R0 = {config.prior:g} (no DEM)"
     sigma_max = config.sigma_max
     if sigma_max is None:
-        sigma_max = 5.0 if dem_path is not None else 2.0
+        sigma_max = 4.0 if dem_path is not None else 2.0
     rm = RiskMap(
         spec,
         prior,

@@ -45,9 +45,9 @@ flight the map update takes 22 % less time (70 % of the sampled cells were hidde
 Skipping large σ matters: the expected evidence that (5) gives a cell truly holding the
 surface (measured s ~ N(+1 m, σ²)) turns negative when σ grows too large — for ξ = 3 m
 near σ = 4.5 m at R_0 = 0.3 and σ = 2.2 m at R_0 = 0.5 (later at the smaller R_0 of
-most cells in the air) — so ``sigma_max`` (5 m with the DEM prior, whose R_0 is
-0.05-0.4 in the air, in ``build-riskmap``; measured on the benchmark flights: 4 → 5 m
-gives +0.7 / +0.9 points of detection for +0.19 / +0.08 of false alarms, 6 m takes the
+most cells in the air) — so ``sigma_max`` (4 m with the DEM prior, whose R_0 is
+0.05-0.4 in the air, in ``build-riskmap``; measured on the benchmark flights with the
+depth's near-side edge term: 4 → 4.25 m gives +0.2 points of detection and takes the
 samples' false alarms past 1 %) should be about 2 m with a flat prior of 0.5.
 
 Engineering additions the paper leaves out (REFERENCE §3): p is clamped to
