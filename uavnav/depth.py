@@ -48,7 +48,6 @@ levels (0..255). ``T_world_cam`` (4, 4) maps camera points into any fixed world 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cv2
@@ -218,20 +217,27 @@ def edge_variance(rho: np.ndarray, radius: int, scale: float, min_jump: float,
     if radius <= 0 or scale <= 0:
         return np.zeros(rho.shape, np.float32)
     fin = np.isfinite(rho)
-    kern = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
-    hi = cv2.dilate(np.where(fin, rho, -np.inf).astype(np.float32), kern)
-    lo = cv2.erode(np.where(fin, rho, np.inf).astype(np.float32), kern)
-    with np.errstate(invalid="ignore", over="ignore"):
-        spread = np.where(fin, hi - lo, 0.0).astype(np.float32)
-        gate = np.float32(min_jump) * hi
-        if var is not None:
-            gate = gate + np.float32(noise_gate) * np.sqrt(np.asarray(var, np.float32))
-        jump = spread > gate
+    r_hi = np.where(fin, rho, -np.inf).astype(np.float32)
+    r_lo = np.where(fin, rho, np.inf).astype(np.float32)
+    noise = None if var is None else np.float32(noise_gate) * np.sqrt(np.asarray(var, np.float32))
+
+    def jumps(r):
+        kern = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+        hi, lo = cv2.dilate(r_hi, kern), cv2.erode(r_lo, kern)
+        with np.errstate(invalid="ignore", over="ignore"):
+            spread = np.where(fin, hi - lo, 0.0).astype(np.float32)
+            gate = np.float32(min_jump) * hi if noise is None else np.float32(min_jump) * hi + noise
+            jump = spread > gate
         spread[~jump] = 0.0
-        if 0 < near_radius < radius:
-            near = jump & (hi - rho < np.float32(0.25) * (hi - lo))
-            small = edge_variance(rho, near_radius, 1.0, min_jump, var, noise_gate)
-            spread = np.where(near, np.sqrt(small), spread).astype(np.float32)
+        return spread, jump, hi
+
+    spread, jump, hi = jumps(radius)
+    if 0 < near_radius < radius:
+        with np.errstate(invalid="ignore"):
+            near = jump & (hi - rho < np.float32(0.25) * spread)
+        if near.any():
+            small = jumps(near_radius)[0]
+            spread[near] = small[near]
     return (np.float32(scale) * spread) ** 2
 
 
@@ -307,18 +313,25 @@ def _shiftable_kernel(rho, var, chi2, k, r_out, v_out, c_out):
     for i in range(h):
         for j in range(w):
             best = chi2[i, j]
+            if not (best == best and rho[i, j] == rho[i, j]):  # NaN
+                best = np.inf
             bi, bj = i, j
-            if not (math.isfinite(best) and math.isfinite(rho[i, j])):
-                best = math.inf
-            for q in range(4):
-                ii = i + (k if q == 0 else (-k if q == 1 else 0))
-                jj = j + (k if q == 2 else (-k if q == 3 else 0))
-                if ii < 0 or ii >= h or jj < 0 or jj >= w:
-                    continue
-                c = chi2[ii, jj]
-                if c < best and math.isfinite(rho[ii, jj]):
-                    best = c
-                    bi, bj = ii, jj
+            if i >= k:
+                c = chi2[i - k, j]
+                if c < best and rho[i - k, j] == rho[i - k, j]:
+                    best, bi, bj = c, i - k, j
+            if i + k < h:
+                c = chi2[i + k, j]
+                if c < best and rho[i + k, j] == rho[i + k, j]:
+                    best, bi, bj = c, i + k, j
+            if j >= k:
+                c = chi2[i, j - k]
+                if c < best and rho[i, j - k] == rho[i, j - k]:
+                    best, bi, bj = c, i, j - k
+            if j + k < w:
+                c = chi2[i, j + k]
+                if c < best and rho[i, j + k] == rho[i, j + k]:
+                    best, bi, bj = c, i, j + k
             r_out[i, j] = rho[bi, bj]
             v_out[i, j] = var[bi, bj]
             c_out[i, j] = chi2[bi, bj]
