@@ -49,8 +49,8 @@ def open_pipeline(log_path, smoothing: float = 2.0):
     Odometry fused with its twist, estimated motion noise, the CLI's DepthEstimator
     parameters. Returns (log, DepthPipeline, motion sigma (m, rad)).
     """
-    from uavnav.mcaplog import open_log
-    from uavnav.vision import DepthPipeline, prepare_vision
+    from uavnav.io.flightlog import open_log
+    from uavnav.vision.pipeline import DepthPipeline, prepare_vision
 
     log = open_log(log_path)
     setup = prepare_vision(log, geoid_offset=0.0, odom_smoothing=smoothing)
@@ -104,7 +104,7 @@ def triangulate_flow(flow, K, T_w0, T_w1):
 
 
 def bench_accuracy(name, flight_dir, max_frames=None, every=5):
-    from uavnav.truth import Truth
+    from uavnav.sim.truth import Truth
 
     truth = Truth.load(flight_dir / "flight.truth.npz")
     log, pipe, ms = open_pipeline(flight_dir / "flight.mcap")

@@ -43,7 +43,7 @@ def main() -> None:
               f"{cpu:.1f} s CPU = {FRAMES / cpu:.1f} frames/s per core (everything included; wall time "
               f"depends on the machine's load, CPU time much less)")
 
-        from uavnav.truth import Truth
+        from uavnav.sim.truth import Truth
 
         truth = Truth.load(Path(tmp) / "flight.truth.npz")
         scene, cam = truth.scene, truth.camera

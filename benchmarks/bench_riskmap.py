@@ -60,9 +60,9 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from uavnav.grid import GridSpec
-from uavnav.riskgrid import RiskMapConfig, build_riskmap
-from uavnav.riskmap import RiskMap
-from uavnav.truth import Truth
+from uavnav.riskmap.map import RiskMap
+from uavnav.riskmap.setup import RiskMapConfig, build_riskmap
+from uavnav.sim.truth import Truth
 
 THRESH = 0.8
 
@@ -106,9 +106,9 @@ class EstimatedDepth:
     def __init__(self, log_path: Path, n: int, truth: Truth, odom_smoothing: float = 2.0,
                  depth_params: dict | None = None, heading_window: float = 4.0,
                  terrain_nav: bool = True):
-        from uavnav.mcaplog import open_log
-        from uavnav.terrainnav import TerrainNavigator
-        from uavnav.vision import DepthPipeline, prepare_vision
+        from uavnav.io.flightlog import open_log
+        from uavnav.vision.pipeline import DepthPipeline, prepare_vision
+        from uavnav.vision.terrainnav import TerrainNavigator
 
         self._log = open_log(log_path)
         self.setup = prepare_vision(self._log, crs=truth.crs, geoid_offset=truth.geoid_offset,
@@ -224,8 +224,8 @@ def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0, headin
     The log's odometry conditioned like the CLI does (:func:`uavnav.vision.prepare_vision`:
     pose fused with its twist) and mapped to the truth's CRS.
     """
-    from uavnav.mcaplog import open_log
-    from uavnav.vision import camera_poses_map, prepare_vision
+    from uavnav.io.flightlog import open_log
+    from uavnav.vision.pipeline import camera_poses_map, prepare_vision
 
     with open_log(log_path) as log:
         setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,
@@ -243,9 +243,9 @@ def cli_riskmap(log_path: Path, truth: Truth, args) -> RiskMap:
     trajectory in the map frame (as :func:`uavnav.vision.prepare_vision` gives it) plus
     ``--max-range``. So the scores are those of the grid and prior the command writes.
     """
-    from uavnav.mcaplog import open_log
-    from uavnav.route import read_route
-    from uavnav.vision import prepare_vision
+    from uavnav.io.flightlog import open_log
+    from uavnav.io.route import read_route
+    from uavnav.vision.pipeline import prepare_vision
 
     with open_log(log_path) as log:
         setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,

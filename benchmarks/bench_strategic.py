@@ -82,7 +82,7 @@ def run_ours(dem: str, start: list, goal: list, out: str, level: int | None, crs
     """The ``uavnav plan-global`` command, in process (after imports), coordinates in the DEM CRS."""
     from uavnav.cli.plan_global import plan_global
 
-    import uavnav.strategic as st
+    import uavnav.strategic.planner as st
 
     captured = {}
     orig = st.plan_route
@@ -126,8 +126,8 @@ def run_cli_wall(dem: str, start: list, goal: list, out: str, level: int | None,
 
 def full_cost_grid(dem: str, level: int, e_ref: float, z_min: float, z_max: float):
     """Per-cell cost C (H, W) float64 of the objective at full resolution, plus cell size."""
-    from uavnav import wavelets as wv
-    from uavnav.dem import Dem
+    from uavnav.io.dem import Dem
+    from uavnav.strategic import wavelets as wv
 
     with Dem(dem) as d:
         z = d.read(0, d.height, 0, d.width)
@@ -177,10 +177,10 @@ def run_mcp(dem: str, ours_json: str) -> dict:
 def run_coarse(dem: str, level: int) -> dict:
     from skimage.graph import MCP_Geometric
 
-    from uavnav.costs import eq1_objective
-    from uavnav.dem import Dem
-    from uavnav.graphsearch import dense_graph, shortest_path
-    from uavnav.strategic import TerrainModel, _fields
+    from uavnav.io.dem import Dem
+    from uavnav.strategic.graphsearch import dense_graph, shortest_path
+    from uavnav.strategic.objectives import eq1_objective
+    from uavnav.strategic.planner import TerrainModel, _fields
 
     with Dem(dem) as d:
         m = TerrainModel(d, level)
@@ -227,8 +227,8 @@ def _sub(func: str, *args) -> dict:
 
 
 def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coarse_level=None) -> None:
-    from uavnav.dem import Dem
     from uavnav.geo import crs_to_string
+    from uavnav.io.dem import Dem
 
     with Dem(dem) as d:  # planning grid (a UTM warp for geographic rasters)
         tr, crs = d.transform, crs_to_string(d.crs)
@@ -287,7 +287,7 @@ def main() -> None:
             print(f"made {dem} ({n}x{n}, 10 m) in {time.perf_counter() - t:.1f} s")
         m = n // 20
         compare(str(dem), (m, m), (n - 1 - m, n - 1 - m), work, f"synthetic{n}", coarse_level=None)
-        from uavnav.strategic import default_level
+        from uavnav.strategic.planner import default_level
 
         compare(str(dem), (m, n - 1 - m), (n - 1 - m, m), work, f"synthetic{n}_anti",
                 coarse_level=default_level(n, n))
@@ -299,7 +299,7 @@ def main() -> None:
             if not p.exists():
                 print(f"skip {p} (absent)")
                 continue
-            from uavnav.dem import Dem
+            from uavnav.io.dem import Dem
 
             with Dem(str(p)) as d:
                 h, w = d.shape

@@ -32,7 +32,7 @@ import time
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from uavnav import tactical
+from uavnav.tactical import solver as tactical
 
 
 def make_grid(shape, rng, frac=0.2, uniform=True):
@@ -154,7 +154,7 @@ def bench_samples(out_dir, truth_path):
     from scipy.ndimage import distance_transform_edt
 
     from uavnav.grid import read_riskmap
-    from uavnav.truth import Truth
+    from uavnav.sim.truth import Truth
 
     out = Path(out_dir)
     data = read_riskmap(out / "riskmap.tif")

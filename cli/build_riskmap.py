@@ -15,8 +15,8 @@ import click
 import numpy as np
 
 from uavnav.errors import InputError
-from uavnav.riskgrid import build_riskmap_sink
-from uavnav.vision import parse_motion_sigma
+from uavnav.riskmap.setup import build_riskmap_sink
+from uavnav.vision.pipeline import parse_motion_sigma
 
 from .options import echo, handle_errors, progress
 from .riskmap_options import riskmap_options
@@ -45,8 +45,8 @@ def extra_sinks(*, log, frame, crs, route, dem, outdir, png, trajectory_map, ris
 def _terrain_navigator(dem, crs):
     """The DEM as a TerrainNavigator in the map CRS (the DEM's own unless --route set another)."""
     from uavnav.geo import as_crs
-    from uavnav.terrain import read_dem
-    from uavnav.terrainnav import TerrainNavigator
+    from uavnav.io.dem import read_dem
+    from uavnav.vision.terrainnav import TerrainNavigator
 
     hf = read_dem(dem)
     if crs is not None and as_crs(hf.crs) != as_crs(crs):
@@ -125,9 +125,9 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
     Map frame: the DEM's (or route's) CRS, z m AMSL; otherwise a local transverse Mercator
     centred on the odometry origin. Units: metres, seconds, radians.
     """
-    from uavnav.depth_io import DepthMcapSink, PanelRecorder
-    from uavnav.mcaplog import open_log
-    from uavnav.vision import DepthPipeline, prepare_vision
+    from uavnav.io.depth_mcap import DepthMcapSink, PanelRecorder
+    from uavnav.io.flightlog import open_log
+    from uavnav.vision.pipeline import DepthPipeline, prepare_vision
 
     overrides = dict(image_topic=image_topic, camera_info_topic=camera_info_topic,
                      odom_topic=odom_topic, fix_topic=fix_topic, imu_topic=imu_topic,
@@ -206,7 +206,7 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
         echo(f"wrote {outdir / 'depth.mcap'}" + (f" and {depth_png}" if depth_png else ""))
         for s in summaries[1:]:
             if isinstance(s, dict) and "cells_observed" in s:
-                from uavnav.riskmap_io import format_summary
+                from uavnav.riskmap.outputs import format_summary
 
                 echo(format_summary(s))
             elif isinstance(s, dict) and "format" not in s:

@@ -4,14 +4,29 @@ from __future__ import annotations
 
 import functools
 import sys
+from collections.abc import Callable, Mapping
 
 import click
 
-from uavnav.errors import UavnavError
+from uavnav.errors import ConfigError, UavnavError
 
 
-def handle_errors(func):
-    """Turn library errors into one-line ``click.ClickException`` messages (exit code 1)."""
+def flag_for(field: str, flags: Mapping[str, str] | None = None) -> str:
+    """The command-line flag of a library field: ``flags[field]`` or ``--field-name``."""
+    if flags and field in flags:
+        return flags[field]
+    return "--" + field.replace("_", "-")
+
+
+def handle_errors(func: Callable | None = None, *, flags: Mapping[str, str] | None = None):
+    """Turn library errors into one-line ``click.ClickException`` messages (exit code 1).
+
+    A :class:`~uavnav.errors.ConfigError` names a library field; the message names the
+    command's flag for it (``flags`` maps the fields whose flag is not ``--field-name``).
+    Use bare (``@handle_errors``) or with a mapping (``@handle_errors(flags={...})``).
+    """
+    if func is None:
+        return functools.partial(handle_errors, flags=flags)
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
@@ -19,6 +34,8 @@ def handle_errors(func):
             return func(*args, **kwargs)
         except click.ClickException:
             raise
+        except ConfigError as exc:
+            raise click.ClickException(f"{flag_for(exc.field, flags)}: {exc.reason}") from None
         except UavnavError as exc:
             raise click.ClickException(str(exc)) from None
         except MemoryError:
@@ -27,10 +44,6 @@ def handle_errors(func):
             raise click.ClickException(f"{exc.filename or ''}: {exc.strerror or exc}".lstrip(": ")) from None
 
     return wrapper
-
-
-def not_implemented(name: str):
-    raise click.ClickException(f"{name}: not implemented yet")
 
 
 def echo(msg: str) -> None:
@@ -44,8 +57,50 @@ def progress(iterable=None, length=None, label=None):
                              show_eta=True, show_pos=True)
 
 
+def parse_floats(text: str | None, flag: str, counts: tuple[int, ...] | None = None,
+                 what: str = "comma-separated numbers") -> tuple[float, ...] | None:
+    """``"1,2.5,3"`` -> ``(1.0, 2.5, 3.0)``; ``counts`` lists the allowed lengths."""
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in str(text).split(","))
+    except ValueError:
+        raise click.BadParameter(f"must be {what}, got {text!r}", param_hint=flag) from None
+    if counts is not None and len(vals) not in counts:
+        n = " or ".join(str(c) for c in counts)
+        raise click.BadParameter(f"must be {n} comma-separated numbers ({what}), got {text!r}",
+                                 param_hint=flag)
+    return vals
+
+
+def floats_callback(counts: tuple[int, ...] | None = None, what: str = "comma-separated numbers"):
+    """A click callback parsing a comma-separated list of numbers (see :func:`parse_floats`)."""
+
+    def callback(ctx, param, value):
+        return parse_floats(value, "--" + param.name.replace("_", "-"), counts, what)
+
+    return callback
+
+
 output_opt = click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
                           help="Output file (written atomically).")
 png_opt = click.option("--png", type=click.Path(dir_okay=False), default=None,
                        help="Also write a figure (PNG) to this path.")
 seed_opt = click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+
+
+def agl_opt(default: float | None, help: str, type=float):
+    """``--agl``: height above ground level, metres (each command says above what)."""
+    return click.option("--agl", type=type, default=default, show_default=default is not None, help=help)
+
+
+def geoid_offset_opt(default: float | None, help: str):
+    """``--geoid-offset N``: geoid undulation, metres (ellipsoidal height = orthometric + N)."""
+    return click.option("--geoid-offset", type=float, default=default, show_default=default is not None,
+                        metavar="N", help=help)
+
+
+def route_opt(help: str, required: bool = False, exists: bool = False):
+    """``--route route.geojson`` (from plan-global), passed as ``route_path``."""
+    return click.option("--route", "route_path", required=required,
+                        type=click.Path(exists=exists, dir_okay=False), default=None, help=help)

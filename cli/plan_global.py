@@ -92,11 +92,11 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
     """
     import numpy as np
 
-    from uavnav.dem import Dem
     from uavnav.geo import crs_to_lonlat
-    from uavnav.missions import write_qgc_plan, write_wpl
-    from uavnav.route import write_route
-    from uavnav.strategic import plan_route
+    from uavnav.io.dem import Dem
+    from uavnav.io.missions import write_qgc_plan, write_wpl
+    from uavnav.io.route import write_route
+    from uavnav.strategic.planner import plan_route
 
     sx, sy = _pair(start, "start")
     gx, gy = _pair(goal, "goal")
@@ -155,7 +155,7 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
 
         try:
             if png:
-                from uavnav.plot_route import plot_plan
+                from uavnav.strategic.figure import plot_plan
 
                 _mark(png)
                 plot_plan(png, dem, plan, lod_levels=[int(v) for v in lod] if lod else None)

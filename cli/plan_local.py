@@ -113,11 +113,11 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     """
     import numpy as np
 
-    from uavnav import tactical as T
     from uavnav.geo import as_crs, crs_to_lonlat, lonlat_to_crs
     from uavnav.grid import read_riskmap
-    from uavnav.route import read_route
-    from uavnav.trajectory import SafetyMap, smooth_path
+    from uavnav.io.route import read_route
+    from uavnav.tactical import solver as T
+    from uavnav.tactical.trajectory import SafetyMap, smooth_path
 
     w = dict(T.DEFAULT_WEIGHTS[cost_form])
     for name, v in (("k_r", k_r), ("k_l", k_l), ("k_h", k_h), ("k_e", k_e), ("k_t", k_t)):
@@ -252,14 +252,14 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     doc = _geojson(spec, traj, lon, lat, vlon, vlat, clon, clat, cells, pts, ctx.risk, geoid_offset,
                    summary, params, legs, events)
     from uavnav.fileio import atomic_path
-    from uavnav.missions import write_qgc_plan
+    from uavnav.io.missions import write_qgc_plan
 
     # every output goes to a temporary file first; all are renamed together only if all succeed
     with contextlib.ExitStack() as stack:
         tmp = {name: stack.enter_context(atomic_path(p)) for name, p in
                (("png", png), ("csv", csv_path), ("plan", qgc_plan), ("json", output)) if p}
         if png:
-            from uavnav.plot_local import plot_local
+            from uavnav.tactical.figure import plot_local
 
             plot_local(tmp["png"], ctx.risk, spec, ground, risk_threshold, wps, pts, traj.geometry, agl,
                        title=f"plan-local: {traj.length:.0f} m, max R crossed {max_risk:.2f}, "
@@ -293,11 +293,11 @@ def _replay(path, legs, objective_for_leg, ground, alpha, slip, spec):
 
     import numpy as np
 
-    from uavnav import tactical as T
+    from uavnav.tactical import solver as T
 
-    if importlib.util.find_spec("uavnav.riskmap_io") is None:
+    if importlib.util.find_spec("uavnav.riskmap.outputs") is None:
         raise InputError("--replay: not available (uavnav.riskmap_io is missing)")
-    from uavnav.riskmap_io import iter_snapshots
+    from uavnav.riskmap.outputs import iter_snapshots
 
     rp = None
     out = []

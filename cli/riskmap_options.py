@@ -5,7 +5,7 @@ the grid / prior / sink factory are in :mod:`uavnav.riskgrid`.
 
 Wiring (in ``cli/build_riskmap.py``)::
 
-    from uavnav.riskgrid import build_riskmap_sink
+    from uavnav.riskmap.setup import build_riskmap_sink
     from .riskmap_options import riskmap_options
 
     @riskmap_options                       # adds --cell, --corridor, --bounds, --xi, ...
@@ -21,7 +21,8 @@ import functools
 
 import click
 
-from uavnav.riskgrid import ConfigError, RiskMapConfig
+from uavnav.errors import ConfigError
+from uavnav.riskmap.setup import RiskMapConfig
 
 
 def _floats(n_allowed: tuple[int, ...], name: str):

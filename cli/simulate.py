@@ -12,17 +12,18 @@ from pathlib import Path
 import click
 import numpy as np
 
-from uavnav.camera import PinholeCamera, base_to_camera
 from uavnav.errors import InputError
 from uavnav.fileio import atomic_path
-from uavnav.flight import EnuRotations, SensorNoise, Trajectory, simulate_sensors
 from uavnav.geo import LocalFrame, crs_to_lonlat, crs_to_string, lonlat_to_crs
-from uavnav.render import Scene
-from uavnav.route import read_route
-from uavnav.simlog import LogInputs, write_protobuf_log, write_ros2_log
-from uavnav.terrain import Heightfield, read_dem, sample_heightfield, write_dem
-from uavnav.truth import Truth
-from uavnav.world import World, place_obstacles
+from uavnav.io.dem import Heightfield, read_dem, write_dem
+from uavnav.io.route import read_route
+from uavnav.sim.camera import PinholeCamera, base_to_camera
+from uavnav.sim.flight import EnuRotations, SensorNoise, Trajectory, simulate_sensors
+from uavnav.sim.logwriter import LogInputs, write_protobuf_log, write_ros2_log
+from uavnav.sim.render import Scene
+from uavnav.sim.terrain import sample_heightfield
+from uavnav.sim.truth import Truth
+from uavnav.sim.world import World, place_obstacles
 
 from .options import echo, handle_errors, png_opt, progress
 
@@ -133,7 +134,7 @@ def _write_overview(path, truth: Truth, images: np.ndarray, line: np.ndarray) ->
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Polygon
 
-    from uavnav.world import Box
+    from uavnav.sim.world import Box
 
     hf = truth.world.terrain
     p = truth.T_map_base[:, :3, 3]

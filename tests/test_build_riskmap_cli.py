@@ -151,7 +151,7 @@ def test_existing_output_is_not_half_overwritten(flight, tmp_path):
 
 
 def test_sample_flight_end_to_end(samples, tmp_path):
-    from uavnav.truth import Truth
+    from uavnav.sim.truth import Truth
 
     truth = Truth.load(samples / "flight.truth.npz")
     res = run(samples / "flight.mcap", "-o", tmp_path / "o", "--dem", samples / "dem.tif",
@@ -178,7 +178,7 @@ def test_sample_flight_pose_corrections(samples, tmp_path):
     follow the truth's heading; --no-terrain-nav turns the registration off."""
     from scipy.spatial.transform import Rotation
 
-    from uavnav.truth import Truth
+    from uavnav.sim.truth import Truth
 
     truth = Truth.load(samples / "flight.truth.npz")
     res = run(samples / "flight.mcap", "-o", tmp_path / "o", "--dem", samples / "dem.tif",

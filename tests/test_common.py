@@ -9,7 +9,7 @@ from uavnav.errors import InputError
 from uavnav.fileio import atomic_open
 from uavnav.geo import LocalFrame, ecef_to_geodetic, geodetic_to_ecef
 from uavnav.grid import GridSpec, read_riskmap, write_riskmap
-from uavnav.route import Route, read_route, write_route
+from uavnav.io.route import Route, read_route, write_route
 
 FRAME = LocalFrame(lon0=-122.274, lat0=37.319, h0=100.0, crs="EPSG:32610", geoid_offset=-32.0)
 
@@ -104,7 +104,7 @@ def test_route_round_trip(tmp_path):
 
 
 def test_mission_files(tmp_path):
-    from uavnav.missions import write_qgc_plan, write_wpl
+    from uavnav.io.missions import write_qgc_plan, write_wpl
 
     lon, lat, alt = [-122.28, -122.27], [37.31, 37.32], [300.0, 310.0]
     write_qgc_plan(tmp_path / "m.plan", lon, lat, alt)

@@ -5,8 +5,8 @@ import pytest
 import rasterio
 from rasterio.transform import from_origin
 
-from uavnav.dem import FOOT, Dem, utm_crs_for
 from uavnav.errors import InputError
+from uavnav.io.dem import FOOT, Dem, utm_crs_for
 
 
 def write_tif(path, z, crs="EPSG:32610", transform=None, nodata=None, units=None, dtype="float32"):

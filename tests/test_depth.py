@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from uavnav.depth import (
+from uavnav.vision.depth import (
     DepthEstimator,
     direct_inverse_depth,
     edge_variance,
@@ -18,7 +18,7 @@ from uavnav.depth import (
     predict_inverse_depth,
     shiftable_windows,
 )
-from uavnav.pyramid import build_pyramid, scale_intrinsics
+from uavnav.vision.pyramid import build_pyramid, scale_intrinsics
 
 
 def test_motion_field_matrices_match_finite_differences():
@@ -247,7 +247,7 @@ def test_pyramid_intrinsics_follow_pyrdown():
 def test_estimator_over_a_synthetic_flight_is_accurate_and_calibrated(tmp_path):
     from test_mcaplog import write_flight
 
-    from uavnav.mcaplog import open_log
+    from uavnav.io.flightlog import open_log
 
     truth = write_flight(tmp_path / "f.mcap", n_frames=16, width=200, height=150)
     with open_log(tmp_path / "f.mcap") as log:
@@ -336,7 +336,7 @@ def test_compiled_predict_matches_its_numpy_twin():
 def test_centroid_correction_recovers_a_linear_inverse_depth_under_uneven_texture():
     """The windowed estimate of a slanted surface is rho at the information centroid; the
     correction moves it back to the window's centre (option centroid_correction)."""
-    from uavnav.depth import _blur, _centroid_corrected
+    from uavnav.vision.depth import _blur, _centroid_corrected
 
     rng = np.random.default_rng(1)
     h, w = 60, 80

@@ -15,7 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from uavnav.errors import InputError
-from uavnav.mcaplog import decode_image, open_log
+from uavnav.io.flightlog import decode_image, open_log
 
 # --------------------------------------------------------------------------- synthetic flight
 
@@ -191,7 +191,7 @@ def _write_ros2(path, msgs, order, K, Tbc, t0, W, H, compressed, image_encoding,
                 with_tf=True):
     from mcap_ros2.writer import Writer
 
-    from uavnav.depth_io import CAMERA_INFO_MSGDEF, IMAGE_MSGDEF, TF_MSGDEF
+    from uavnav.io.depth_mcap import CAMERA_INFO_MSGDEF, IMAGE_MSGDEF, TF_MSGDEF
 
     cimg = IMAGE_MSGDEF.replace("uint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\n"
                                 "uint32 step\nuint8[] data\n", "string format\nuint8[] data\n")
@@ -421,7 +421,7 @@ def test_truncated_log_recovers_complete_messages(tmp_path):
 def test_log_without_summary_or_index(tmp_path):
     from mcap.writer import IndexType, Writer
 
-    from uavnav.depth_io import IMAGE_MSGDEF
+    from uavnav.io.depth_mcap import IMAGE_MSGDEF
 
     p = tmp_path / "noindex.mcap"
     with open(p, "wb") as fh:
@@ -552,7 +552,7 @@ def test_simulator_ros2_and_foxglove_logs_give_the_same_poses(tmp_path):
     np.testing.assert_array_equal(im_r, im_p)
     np.testing.assert_allclose(log_r.camera.K, log_p.camera.K)
     assert log_r.origin_geodetic == pytest.approx(log_p.origin_geodetic, abs=1e-9)
-    from uavnav.truth import Truth
+    from uavnav.sim.truth import Truth
 
     truth = Truth.load(sims["ros2"].with_suffix(".truth.npz"))
     # the logged (noisy, drifting) camera poses are the true ones within the odometry error

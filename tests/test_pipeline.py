@@ -21,8 +21,8 @@ import pytest
 
 from uavnav.geo import lonlat_to_crs
 from uavnav.grid import read_riskmap
-from uavnav.route import read_route
-from uavnav.truth import Truth
+from uavnav.io.route import read_route
+from uavnav.sim.truth import Truth
 
 ROOT = Path(__file__).resolve().parents[1]
 

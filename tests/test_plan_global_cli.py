@@ -10,9 +10,9 @@ from rasterio.transform import from_origin
 from test_dem import write_tif
 from uavnav.cli.main import cli
 
-from uavnav.dem import FOOT
 from uavnav.geo import crs_to_lonlat
-from uavnav.route import read_route
+from uavnav.io.dem import FOOT
+from uavnav.io.route import read_route
 
 X0, Y0 = 560000.0, 4130000.0  # UTM 10N, near La Honda
 

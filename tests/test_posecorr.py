@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from uavnav.heading import apply_heading_offset, heading_offset
-from uavnav.terrainnav import TerrainNavigator
-from uavnav.truth import Truth
+from uavnav.sim.truth import Truth
+from uavnav.vision.heading import apply_heading_offset, heading_offset
+from uavnav.vision.terrainnav import TerrainNavigator
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 
@@ -50,8 +50,8 @@ def test_heading_offset_recovers_a_slow_drift_under_white_ahrs_noise():
 
 
 def test_heading_correction_on_the_sample_log_brings_the_map_yaw_to_the_truth():
-    from uavnav.mcaplog import open_log
-    from uavnav.vision import camera_poses_map, prepare_vision
+    from uavnav.io.flightlog import open_log
+    from uavnav.vision.pipeline import camera_poses_map, prepare_vision
 
     truth = Truth.load(SAMPLES / "flight.truth.npz")
     errs = {}
@@ -138,7 +138,7 @@ def test_terrain_navigator_predicts_only_without_usable_depth(sample_truth):
 def test_imu_gyro_fusion_reduces_the_frame_to_frame_rotation_error_on_the_sample_log(sample_truth):
     """The twist's angular rate averaged with the (de-biased) gyro: the depth stage's
     two-frame rotation error drops (measured 0.56 -> 0.38 mrad median)."""
-    from uavnav.mcaplog import open_log
+    from uavnav.io.flightlog import open_log
 
     t = sample_truth
     med = {}
@@ -158,7 +158,7 @@ def test_imu_gyro_fusion_reduces_the_frame_to_frame_rotation_error_on_the_sample
 
 def test_an_imu_without_orientation_still_gives_its_gyro_and_no_heading_fix():
     """REP 145: orientation_covariance[0] = -1 means no orientation; the rates are still used."""
-    from uavnav.mcaplog import open_log
+    from uavnav.io.flightlog import open_log
 
     with open_log(SAMPLES / "flight.mcap") as log:
         log._scan()

@@ -11,7 +11,8 @@ from scipy.stats import norm
 
 from uavnav.errors import InputError
 from uavnav.grid import GridSpec
-from uavnav.riskmap import (
+from uavnav.io.route import Route
+from uavnav.riskmap.map import (
     HeightPrior,
     RiskMap,
     altitude_span,
@@ -25,7 +26,6 @@ from uavnav.riskmap import (
     update_logodds,
     update_probability,
 )
-from uavnav.route import Route
 
 # ---------------------------------------------------------------------------------------
 # a tiny analytic renderer: axis-aligned boxes over a horizontal ground plane
@@ -463,7 +463,7 @@ def test_too_uncertain_depth_is_no_depth():
 def test_early_tile_tests_change_nothing(monkeypatch, holes):
     """The per-tile tests ("hidden behind every usable surface", "far in front of every
     surface") skip work, not information: the same map, bit for bit."""
-    import uavnav.riskmap as riskmap
+    import uavnav.riskmap.map as riskmap
 
     spec = cell_grid(-10.0, -40.0, -40.0, 60, 40, 34, cell=2.0)
     rng = np.random.default_rng(5)

@@ -11,11 +11,11 @@ from click.testing import CliRunner
 from test_riskmap import H_TEST, K_TEST, W_TEST, look_at, render_depth
 from uavnav.cli.riskmap_options import riskmap_options
 
-from uavnav.errors import InputError
+from uavnav.errors import ConfigError, InputError
 from uavnav.grid import GridSpec, read_riskmap
-from uavnav.riskgrid import ConfigError, RiskMapConfig, build_riskmap_sink
-from uavnav.riskmap import RiskMap
-from uavnav.riskmap_io import RiskMapSink, iter_snapshots, read_grid_metadata
+from uavnav.riskmap.map import RiskMap
+from uavnav.riskmap.outputs import RiskMapSink, iter_snapshots, read_grid_metadata
+from uavnav.riskmap.setup import RiskMapConfig, build_riskmap_sink
 
 CRS = "EPSG:32610"
 W0, N0, Z0 = 550000.0, 4130080.0, 100.0
@@ -176,7 +176,7 @@ def test_riskmap_options_and_sink_factory(tmp_path):
 
 def test_end_to_end_on_the_samples_against_simulator_truth(samples, tmp_path):
     """True depth of the sample flight + depth-from-motion-like noise -> sink -> files; scored vs truth."""
-    from uavnav.truth import Truth
+    from uavnav.sim.truth import Truth
 
     truth = Truth.load(samples / "flight.truth.npz")
     n = 60  # the first 6 s of the flight

@@ -6,11 +6,12 @@ import rasterio
 from affine import Affine
 from scipy.spatial.transform import Rotation
 
-from uavnav.camera import PinholeCamera, base_to_camera
 from uavnav.errors import InputError
-from uavnav.flight import SensorNoise, Trajectory, simulate_sensors
 from uavnav.geo import LocalFrame, crs_to_lonlat
-from uavnav.terrain import Heightfield, fractal_terrain, read_dem, write_dem
+from uavnav.io.dem import Heightfield, read_dem, write_dem
+from uavnav.sim.camera import PinholeCamera, base_to_camera
+from uavnav.sim.flight import SensorNoise, Trajectory, simulate_sensors
+from uavnav.sim.terrain import fractal_terrain
 
 W0, N0 = 560000.0, 4130000.0
 
@@ -128,7 +129,7 @@ def test_odometry_drift_matches_its_stated_covariance():
     lon0, lat0 = crs_to_lonlat("EPSG:32610", line[0, 0], line[0, 1])
     origin = LocalFrame(float(lon0[0]), float(lat0[0]), 18.0, "EPSG:32610", -32.0)
     noise = SensorNoise()
-    from uavnav.flight import EnuRotations
+    from uavnav.sim.flight import EnuRotations
 
     er = EnuRotations(origin, tr)
     zs, yaw_z = [], []

@@ -13,9 +13,9 @@ from mcap_ros2.decoder import DecoderFactory
 from scipy.spatial.transform import Rotation
 from uavnav.cli.main import cli
 
-from uavnav.simlog import ros2_msgdef
-from uavnav.terrain import read_dem
-from uavnav.truth import Truth
+from uavnav.io.dem import read_dem
+from uavnav.sim.logwriter import ros2_msgdef
+from uavnav.sim.truth import Truth
 
 START = "-122.2808,37.3215"
 GOAL = "-122.2797,37.3210"
@@ -261,7 +261,7 @@ def test_protobuf_and_compressed_variants(sim, tmp_path):
 
 
 def test_route_file_and_bad_inputs(sim, tmp_path):
-    from uavnav.route import Route, write_route
+    from uavnav.io.route import Route, write_route
 
     truth = Truth.load(sim / "flight.truth.npz")
     p = truth.T_map_base[:, :3, 3]

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from uavnav.camera import PinholeCamera, base_to_camera, look_at
 from uavnav.grid import GridSpec
-from uavnav.render import BOX, CYLINDER, SKY, TERRAIN, Scene
-from uavnav.terrain import Heightfield
-from uavnav.world import Box, Cylinder, World
+from uavnav.io.dem import Heightfield
+from uavnav.sim.camera import PinholeCamera, base_to_camera, look_at
+from uavnav.sim.render import BOX, CYLINDER, SKY, TERRAIN, Scene
+from uavnav.sim.world import Box, Cylinder, World
 
 W0, N0 = 560000.0, 4130000.0  # a corner in UTM 10N
 
@@ -142,7 +142,7 @@ def _bilinear(img, u, v):
 
 def _flow_world():
     rng = np.random.default_rng(3)
-    from uavnav.terrain import fractal_terrain
+    from uavnav.sim.terrain import fractal_terrain
 
     z = fractal_terrain(160, 160, 5.0, seed=5, relief=60.0, base=100.0)
     hf = Heightfield(z, W0, N0, 5.0, 5.0, "EPSG:32610")

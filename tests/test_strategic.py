@@ -10,12 +10,12 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra as cs_dijkstra
 from test_dem import write_tif
 
-from uavnav import wavelets as wv
-from uavnav.costs import CellFields, eq1_objective, path_cost
-from uavnav.dem import Dem
 from uavnav.errors import InputError, NoPathError
-from uavnav.graphsearch import dense_graph, grid_graph, shortest_path
-from uavnav.strategic import TerrainModel, lift_path, plan_route, rdp, select_waypoints
+from uavnav.io.dem import Dem
+from uavnav.strategic import wavelets as wv
+from uavnav.strategic.graphsearch import dense_graph, grid_graph, shortest_path
+from uavnav.strategic.objectives import CellFields, eq1_objective, path_cost
+from uavnav.strategic.planner import TerrainModel, lift_path, plan_route, rdp, select_waypoints
 
 X0, Y0 = 560000.0, 4130000.0
 

@@ -8,9 +8,9 @@ from scipy.ndimage import distance_transform_edt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from uavnav import tactical as T
 from uavnav.errors import InputError, NoPathError
 from uavnav.grid import GridSpec
+from uavnav.tactical import solver as T
 
 MOVES = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if m != (0, 0, 0)])
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from uavnav import tactical as T
 from uavnav.grid import GridSpec
-from uavnav.trajectory import SafetyMap, discrete_curvature, fillet, shortcut, smooth_path
+from uavnav.tactical import solver as T
+from uavnav.tactical.trajectory import SafetyMap, discrete_curvature, fillet, shortcut, smooth_path
 
 
 def spec_for(shape, cell=4.0, z_bottom=100.0):
@@ -112,7 +112,7 @@ def test_corners_that_cannot_be_rounded_become_stops():
 
 
 def test_traverse_gives_exact_lengths_per_cell():
-    from uavnav.trajectory import traverse
+    from uavnav.tactical.trajectory import traverse
 
     spec = spec_for((10, 10, 10), cell=2.0)
     rng = np.random.default_rng(0)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uavnav.depth import DepthEstimator
-from uavnav.mcaplog import open_log
-from uavnav.truth import Truth
-from uavnav.vision import DepthPipeline, camera_poses_map, parse_motion_sigma, prepare_vision
+from uavnav.io.flightlog import open_log
+from uavnav.sim.truth import Truth
+from uavnav.vision.depth import DepthEstimator
+from uavnav.vision.pipeline import DepthPipeline, camera_poses_map, parse_motion_sigma, prepare_vision
 
 
 def test_parse_motion_sigma():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import pywt
 
-from uavnav import wavelets as wv
+from uavnav.strategic import wavelets as wv
 
 RNG = np.random.default_rng(42)
 

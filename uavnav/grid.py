@@ -31,9 +31,9 @@ import numpy as np
 import rasterio
 from affine import Affine
 
-from .errors import InputError
-from .fileio import atomic_path
-from .geo import as_crs, crs_to_string
+from uavnav.errors import InputError
+from uavnav.fileio import atomic_path
+from uavnav.geo import as_crs, crs_to_string
 
 VERTICAL_DATUM = "orthometric (metres AMSL, the DEM's vertical datum)"
 

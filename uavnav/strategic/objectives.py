@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .errors import InputError
-from .graphsearch import OFFSETS, GridGraph
+from uavnav.errors import InputError
+from uavnav.strategic.graphsearch import OFFSETS, GridGraph
 
 
 @dataclass

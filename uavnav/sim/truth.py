@@ -38,14 +38,14 @@ from functools import cached_property
 
 import numpy as np
 
-from .camera import PinholeCamera
-from .errors import InputError
-from .fileio import atomic_path
-from .geo import LocalFrame
-from .grid import GridSpec
-from .render import Scene
-from .terrain import Heightfield
-from .world import World
+from uavnav.errors import InputError
+from uavnav.fileio import atomic_path
+from uavnav.geo import LocalFrame
+from uavnav.grid import GridSpec
+from uavnav.io.dem import Heightfield
+from uavnav.sim.camera import PinholeCamera
+from uavnav.sim.render import Scene
+from uavnav.sim.world import World
 
 
 def save_npz_deterministic(path, arrays: dict) -> None:

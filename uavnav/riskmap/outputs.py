@@ -39,10 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .fileio import AtomicSink, atomic_path
-from .grid import GridSpec, write_riskmap
-from .riskmap import RiskMap
+from uavnav.errors import InputError
+from uavnav.fileio import AtomicSink, atomic_path
+from uavnav.grid import GridSpec, write_riskmap
+from uavnav.riskmap.map import RiskMap
 
 VOXEL_TOPIC = "/riskmap/voxels"
 POSE_TOPIC = "/riskmap/camera_pose"

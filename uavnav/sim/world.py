@@ -21,8 +21,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .grid import GridSpec
-from .terrain import Heightfield
+from uavnav.grid import GridSpec
+from uavnav.io.dem import Heightfield
 
 MATERIALS = {"building": 0, "tree": 1, "pole": 2}
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fileio import atomic_path
-from .grid import GridSpec
+from uavnav.fileio import atomic_path
+from uavnav.grid import GridSpec
 
 
 def _curtain(risk: np.ndarray, spec: GridSpec, xy: np.ndarray) -> np.ndarray:

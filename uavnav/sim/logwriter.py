@@ -30,11 +30,11 @@ import numpy as np
 from mcap.writer import CompressionType
 from scipy.spatial.transform import Rotation
 
-from .camera import PinholeCamera
-from .errors import InputError
-from .fileio import atomic_path
-from .flight import SensorData
-from .geo import LocalFrame
+from uavnav.errors import InputError
+from uavnav.fileio import atomic_path
+from uavnav.geo import LocalFrame
+from uavnav.sim.camera import PinholeCamera
+from uavnav.sim.flight import SensorData
 
 SEP = "=" * 80
 

@@ -54,7 +54,7 @@ import cv2
 import numba as nb
 import numpy as np
 
-from .pyramid import Level, build_pyramid, coarse_to_fine
+from uavnav.vision.pyramid import Level, build_pyramid, coarse_to_fine
 
 _K5 = np.array([1, 4, 6, 4, 1], np.float32) / 16.0  # Simoncelli's binomial window
 _K5SQ = _K5 * _K5

@@ -59,8 +59,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from .errors import InputError
-from .geo import LocalFrame
+from uavnav.errors import InputError
+from uavnav.geo import LocalFrame
 
 ROLES = ("image", "camera_info", "odom", "fix", "origin", "imu", "tf")
 
@@ -907,7 +907,7 @@ class FlightLog:
         Returns the figures used (``sigma`` rad, ``max_offset`` rad, ``n_imu``) or None
         when the log has no IMU orientation (odometry left as it is).
         """
-        from .heading import apply_heading_offset, heading_offset
+        from uavnav.vision.heading import apply_heading_offset, heading_offset
 
         self._scan()
         imu = self._imu

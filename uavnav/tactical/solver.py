@@ -71,8 +71,8 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .errors import InputError, NoPathError
-from .grid import GridSpec
+from uavnav.errors import InputError, NoPathError
+from uavnav.grid import GridSpec
 
 INF = np.inf
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
-from .geo import LocalFrame
+from uavnav.errors import InputError
+from uavnav.geo import LocalFrame
 
 MOTION_SIGMA_FLOOR = (0.002, 1e-4)  # m, rad: stand for the slow drift of the odometry
 
@@ -62,14 +62,14 @@ def map_frame_for(log, dem: str | None, route_path: str | None, geoid_offset: fl
     """
     route = None
     if route_path is not None:
-        from .route import read_route
+        from uavnav.io.route import read_route
 
         route = read_route(route_path)
         crs = route.crs
     if dem is not None:
         import rasterio
 
-        from .geo import crs_to_string
+        from uavnav.geo import crs_to_string
 
         try:
             with rasterio.open(dem) as ds:
@@ -291,7 +291,7 @@ class DepthPipeline:
     """
 
     def __init__(self, log, setup: VisionSetup, terrain=None, **depth_params):
-        from .depth import DepthEstimator
+        from uavnav.vision.depth import DepthEstimator
 
         self.log = log
         self.setup = setup

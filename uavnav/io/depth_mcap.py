@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .fileio import AtomicSink, atomic_path
+from uavnav.fileio import AtomicSink, atomic_path
 
 _SEP = "=" * 80 + "\n"
 _HEADER = """builtin_interfaces/Time stamp

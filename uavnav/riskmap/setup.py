@@ -20,19 +20,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import InputError
+from uavnav.errors import ConfigError, InputError
 
 if TYPE_CHECKING:
-    from .riskmap import RiskMap
-
-
-class ConfigError(InputError):
-    """A bad :class:`RiskMapConfig` value: ``field`` names it, ``reason`` says why."""
-
-    def __init__(self, field: str, reason: str):
-        super().__init__(f"{field}: {reason}")
-        self.field = field
-        self.reason = reason
+    from uavnav.riskmap.map import RiskMap
 
 
 @dataclass(frozen=True)
@@ -152,7 +143,7 @@ def build_riskmap(
         No CRS, nothing to size the grid or its altitude axis with, or a grid too large.
     """
     # imported here: the CLI builds a RiskMapConfig without paying for numba
-    from .riskmap import (
+    from uavnav.riskmap.map import (
         HeightPrior,
         RiskMap,
         altitude_span,
@@ -237,7 +228,7 @@ def build_riskmap_sink(
     ``png``: optional path of the figure (:func:`~uavnav.riskmap_io.plot_riskmap`).
     The sink writes ``riskmap.mcap`` with a snapshot every ``config.snapshot_every`` s.
     """
-    from .riskmap_io import RiskMapSink
+    from uavnav.riskmap.outputs import RiskMapSink
 
     built = build_riskmap(config, route=route, dem_path=dem_path, trajectory=trajectory, crs=crs)
     return RiskMapSink(

@@ -66,8 +66,8 @@ import numba as nb
 import numpy as np
 from scipy.special import ndtr
 
-from .errors import InputError
-from .grid import GridSpec
+from uavnav.errors import InputError
+from uavnav.grid import GridSpec
 
 __all__ = [
     "HeightPrior",
@@ -630,7 +630,7 @@ def ground_from_dem(spec: GridSpec, dem_path) -> np.ndarray:
     import rasterio
     from rasterio.warp import Resampling, reproject
 
-    from .geo import as_crs
+    from uavnav.geo import as_crs
 
     out = np.full((spec.ny, spec.nx), np.nan, np.float32)
     try:

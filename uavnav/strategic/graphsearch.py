@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .errors import NoPathError
+from uavnav.errors import NoPathError
 
 #: Neighbour order used by every (K, 8) table: (drow, dcol).
 OFFSETS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int64)

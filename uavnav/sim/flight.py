@@ -34,8 +34,8 @@ from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 from scipy.spatial.transform import Rotation
 
-from .errors import InputError
-from .terrain import Heightfield
+from uavnav.errors import InputError
+from uavnav.io.dem import Heightfield
 
 GRAVITY = 9.80665
 

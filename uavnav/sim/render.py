@@ -33,8 +33,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .camera import PinholeCamera
-from .world import World
+from uavnav.sim.camera import PinholeCamera
+from uavnav.sim.world import World
 
 SKY = 0
 TERRAIN = 1

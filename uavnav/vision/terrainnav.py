@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .terrain import Heightfield
+from uavnav.io.dem import Heightfield
 
 __all__ = ["TerrainFix", "TerrainNavigator"]
 

@@ -7,8 +7,8 @@ import os
 
 import numpy as np
 
-from .fileio import atomic_path
-from .wavelets import levels_of_detail
+from uavnav.fileio import atomic_path
+from uavnav.strategic.wavelets import levels_of_detail
 
 
 def hillshade(z: np.ndarray, dx: float, dy: float, azimuth: float = 315.0,

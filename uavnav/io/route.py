@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
-from .fileio import atomic_open
-from .geo import crs_to_lonlat
+from uavnav.errors import InputError
+from uavnav.fileio import atomic_open
+from uavnav.geo import crs_to_lonlat
 
 
 @dataclass

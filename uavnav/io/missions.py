@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .fileio import atomic_open
+from uavnav.fileio import atomic_open
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_FRAME_GLOBAL = 0

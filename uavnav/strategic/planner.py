@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import wavelets as wv
-from .costs import CellFields, WeightedSum, eq1_objective, path_cost
-from .dem import Dem
-from .errors import InputError, NoPathError
-from .graphsearch import GridGraph, dense_graph, grid_graph, shortest_path
-from .route import Route
+from uavnav.errors import InputError, NoPathError
+from uavnav.io.dem import Dem
+from uavnav.io.route import Route
+from uavnav.strategic import wavelets as wv
+from uavnav.strategic.graphsearch import GridGraph, dense_graph, grid_graph, shortest_path
+from uavnav.strategic.objectives import CellFields, WeightedSum, eq1_objective, path_cost
 
 DEFAULT_WEIGHTS = (1.0, 0.5, 0.5)
 
@@ -535,7 +535,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
         "path_length_m": round(stats["path_length_m"], 2), "climb_m": round(stats["climb_m"], 2),
         "min_clearance_m": round(stats["min_clearance_m"], 2), "cost": round(fin.cost, 3),
     }
-    from .geo import crs_to_string
+    from uavnav.geo import crs_to_string
 
     route = Route(crs=crs_to_string(dem.crs), xy=wxy, alt_amsl=alt, path_xy=path_xy,
                   waypoint_props=wprops, props=props)

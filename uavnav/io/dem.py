@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import rasterio
+from affine import Affine
 from rasterio._err import CPLE_BaseError
 from rasterio.crs import CRS
 from rasterio.enums import MaskFlags, Resampling
@@ -31,8 +32,11 @@ from rasterio.errors import CRSError, RasterioError
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import transform as rio_transform
 from rasterio.windows import Window
+from scipy import ndimage
 
-from .errors import InputError
+from uavnav.errors import InputError
+from uavnav.fileio import atomic_path
+from uavnav.geo import as_crs, crs_to_string
 
 FOOT = 0.3048
 US_SURVEY_FOOT = 1200.0 / 3937.0
@@ -281,3 +285,141 @@ class Dem:
             raise InputError(f"points {list(zip(x, y, strict=True))} ({coords_crs}) have no position in the "
                              "planning CRS (check the LON,LAT order and --coords-crs)")
         return xs, ys
+
+
+# ---------------------------------------------------------------------------------------
+# A whole DEM in memory (the simulator's world, terrain navigation)
+# ---------------------------------------------------------------------------------------
+
+DEM_NODATA = -9999.0
+
+
+@dataclass
+class Heightfield:
+    """Terrain heights on a north-up grid (see module docstring for conventions).
+
+    Attributes
+    ----------
+    z : ndarray, shape (ny, nx), float32
+        Orthometric height (m AMSL) at cell centres; no NaN (nodata is filled).
+    west, north : float
+        Outer edges of the grid, metres in ``crs``.
+    dx, dy : float
+        Cell size east and south, metres (both positive).
+    crs : str
+        Projected CRS (``EPSG:n`` or WKT).
+    valid : ndarray (ny, nx) bool or None
+        False where the source DEM had nodata (filled from the nearest valid cell).
+    """
+
+    z: np.ndarray
+    west: float
+    north: float
+    dx: float
+    dy: float
+    crs: str
+    valid: np.ndarray | None = None
+
+    @property
+    def ny(self) -> int:
+        return self.z.shape[0]
+
+    @property
+    def nx(self) -> int:
+        return self.z.shape[1]
+
+    @property
+    def east(self) -> float:
+        return self.west + self.nx * self.dx
+
+    @property
+    def south(self) -> float:
+        return self.north - self.ny * self.dy
+
+    @property
+    def transform(self) -> Affine:
+        return Affine(self.dx, 0.0, self.west, 0.0, -self.dy, self.north)
+
+    def height(self, x, y) -> np.ndarray:
+        """Bilinear terrain height (m AMSL) at map coordinates ``x, y`` (any shape)."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        u = np.clip((x - self.west) / self.dx - 0.5, 0.0, self.nx - 1.0)
+        v = np.clip((self.north - y) / self.dy - 0.5, 0.0, self.ny - 1.0)
+        j0 = np.minimum(np.floor(u).astype(np.int64), self.nx - 2)
+        i0 = np.minimum(np.floor(v).astype(np.int64), self.ny - 2)
+        fu, fv = u - j0, v - i0
+        z = self.z
+        return ((z[i0, j0] * (1 - fu) + z[i0, j0 + 1] * fu) * (1 - fv)
+                + (z[i0 + 1, j0] * (1 - fu) + z[i0 + 1, j0 + 1] * fu) * fv)
+
+    def max_slope(self) -> float:
+        """Lipschitz bound of the bilinear surface (|grad h| <= this everywhere), m/m."""
+        gx = np.abs(np.diff(self.z.astype(np.float64), axis=1)).max() / self.dx
+        gy = np.abs(np.diff(self.z.astype(np.float64), axis=0)).max() / self.dy
+        return float(np.hypot(gx, gy))
+
+    def contains(self, x, y) -> np.ndarray:
+        x = np.asarray(x)
+        y = np.asarray(y)
+        return (x >= self.west) & (x <= self.east) & (y >= self.south) & (y <= self.north)
+
+
+def write_dem(path, hf: Heightfield, nodata: float = DEM_NODATA, tags: dict | None = None) -> None:
+    """Write a heightfield as a float32 GeoTIFF (deflate, predictor 3), atomically.
+
+    Cells that were nodata in the source (``hf.valid == False``) are written as ``nodata``.
+    """
+    data = hf.z.astype(np.float32).copy()
+    if hf.valid is not None:
+        data[~hf.valid] = nodata
+    profile = dict(
+        driver="GTiff", width=hf.nx, height=hf.ny, count=1, dtype="float32",
+        crs=as_crs(hf.crs), transform=hf.transform, nodata=nodata,
+        compress="deflate", predictor=3, tiled=True, blockxsize=256, blockysize=256,
+    )
+    all_tags = {"UNITS": "metres", "VERTICAL_DATUM": "orthometric (metres AMSL)"}
+    all_tags.update({k: str(v) for k, v in (tags or {}).items()})
+    with atomic_path(path) as tmp, rasterio.open(tmp, "w", **profile) as dst:
+        dst.write(data, 1)
+        dst.update_tags(**all_tags)
+        dst.set_band_description(1, "terrain height (m AMSL)")
+        dst.update_tags(1, units="m")
+
+
+def read_dem(path) -> Heightfield:
+    """Read a DEM GeoTIFF (any GDAL raster) in a projected CRS with metre units.
+
+    Nodata cells are filled from the nearest valid cell (and flagged in ``valid``).
+
+    Raises
+    ------
+    InputError
+        Unreadable file, no CRS, a geographic CRS (reproject first, e.g.
+        ``gdalwarp -t_srs EPSG:32610``), a rotated grid, or no valid cell.
+    """
+    try:
+        with rasterio.open(path) as src:
+            if src.crs is None:
+                raise InputError(f"{path}: the DEM has no CRS")
+            if not src.crs.is_projected:
+                raise InputError(f"{path}: the DEM's CRS is not projected ({crs_to_string(src.crs)}); "
+                                 "reproject it to a metric CRS first, e.g. gdalwarp -t_srs EPSG:32610")
+            t = src.transform
+            if t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0:
+                raise InputError(f"{path}: only north-up, unrotated DEM grids are supported")
+            z = src.read(1, masked=True).astype(np.float64)
+            crs = crs_to_string(src.crs)
+    except rasterio.errors.RasterioIOError as exc:
+        raise InputError(f"cannot read DEM {path}: {exc}") from exc
+    valid = ~np.ma.getmaskarray(z) & np.isfinite(z.filled(np.nan))
+    if not valid.any():
+        raise InputError(f"{path}: the DEM has no valid cell")
+    if min(z.shape) < 2:
+        raise InputError(f"{path}: the DEM must be at least 2x2 cells")
+    zf = z.filled(np.nan)
+    if not valid.all():
+        idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+        zf = zf[tuple(idx)]
+    return Heightfield(z=zf.astype(np.float32), west=t.c, north=t.f, dx=t.a, dy=-t.e, crs=crs,
+                       valid=valid if not valid.all() else None)

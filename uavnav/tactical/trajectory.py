@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from .errors import InputError
-from .grid import GridSpec
+from uavnav.errors import InputError
+from uavnav.grid import GridSpec
 
 
 @dataclass
