@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+import signal
+import sys
 
 import click
 
@@ -29,6 +31,41 @@ class LazyGroup(click.Group):
             return None
         module, attr = _COMMANDS[cmd_name]
         return getattr(importlib.import_module(f"{__package__}.{module}"), attr)
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """Every failure is one ``Error:`` line on stderr: usage errors too (exit 1, not click's 2).
+
+        SIGTERM is handled like Ctrl-C: the running command unwinds, so its output set is
+        discarded (no new file, no temporary left) before the process exits 128 + signal.
+        """
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        received = []
+
+        def on_signal(signum, frame):
+            received.append(signum)
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, on_signal)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.exceptions.Exit as exc:
+            sys.exit(exc.exit_code)
+        except click.ClickException as exc:
+            click.echo(f"Error: {_one_line(exc.format_message())}", err=True)
+            sys.exit(1)
+        except click.Abort:
+            signum = received[0] if received else signal.SIGINT
+            click.echo(f"Error: interrupted by {signal.Signals(signum).name}; no output was written",
+                       err=True)
+            sys.exit(128 + signum)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(msg.split())
 
 
 @click.group(cls=LazyGroup,

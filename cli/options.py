@@ -58,22 +58,22 @@ def progress(iterable=None, length=None, label=None):
 
 
 def parse_floats(text: str | None, flag: str, counts: tuple[int, ...] | None = None,
-                 what: str = "comma-separated numbers") -> tuple[float, ...] | None:
+                 what: str | None = None) -> tuple[float, ...] | None:
     """``"1,2.5,3"`` -> ``(1.0, 2.5, 3.0)``; ``counts`` lists the allowed lengths."""
     if text is None:
         return None
+    n = "" if counts is None else " or ".join(str(c) for c in counts) + " "
+    expected = f"must be {n}comma-separated numbers" + (f" ({what})" if what else "")
     try:
         vals = tuple(float(v) for v in str(text).split(","))
     except ValueError:
-        raise click.BadParameter(f"must be {what}, got {text!r}", param_hint=flag) from None
+        raise click.BadParameter(f"{expected}, got {text!r}", param_hint=flag) from None
     if counts is not None and len(vals) not in counts:
-        n = " or ".join(str(c) for c in counts)
-        raise click.BadParameter(f"must be {n} comma-separated numbers ({what}), got {text!r}",
-                                 param_hint=flag)
+        raise click.BadParameter(f"{expected}, got {text!r}", param_hint=flag)
     return vals
 
 
-def floats_callback(counts: tuple[int, ...] | None = None, what: str = "comma-separated numbers"):
+def floats_callback(counts: tuple[int, ...] | None = None, what: str | None = None):
     """A click callback parsing a comma-separated list of numbers (see :func:`parse_floats`)."""
 
     def callback(ctx, param, value):

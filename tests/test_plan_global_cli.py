@@ -233,4 +233,4 @@ def test_failed_late_write_removes_this_runs_outputs(dem_tif, tmp_path):
     res = run([dem_tif, "--start", lonlat(20, 10), "--goal", lonlat(140, 170), "-o", out / "route.geojson",
                "--png", out / "r.png", "--qgc-plan", out / "r.plan", "--wpl", blocker / "r.waypoints"])
     assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
-    assert not any(out.iterdir())
+    assert not out.exists()  # nothing of the failed run remains, not even the directory it made
