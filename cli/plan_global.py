@@ -110,5 +110,15 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
         f"{st['planar_length_m'] / 1000:.2f} km), climb {st['climb_m']:.0f} m, max roughness "
         f"{st['max_roughness_m']:.1f} m RMS, cost {st['cost']:.0f} eq-m; {st['waypoints']} waypoints at "
         f"{r.alt_amsl.min():.0f}-{r.alt_amsl.max():.0f} m AMSL, min clearance {st['min_clearance_m']:.1f} m "
-        f"(--agl {agl:g}); {st['time_s']:.2f} s. Wrote " + ", ".join(res.written) + "."
+        f"(--agl {agl:g}; measured on the source DEM's cells{_fixes(res.safety)}); {st['time_s']:.2f} s. "
+        "Wrote " + ", ".join(res.written) + "."
     )
+
+
+def _fixes(safety) -> str:
+    parts = []
+    if safety.raised:
+        parts.append(f"{safety.raised} waypoint(s) raised")
+    if safety.inserted:
+        parts.append(f"{safety.inserted} added to keep legs off nodata")
+    return (": " + ", ".join(parts)) if parts else ""

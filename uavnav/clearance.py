@@ -4,8 +4,8 @@ A safety claim ("every leg clears the terrain by ``agl``") is checked here again
 the user gave it — its own cells, CRS, band, vertical units and nodata — never against the
 planner's resampled model, and with no code shared with the planners. A leg's terrain is the
 maximum of every source cell the leg's ground track touches (a conservative supercover: the
-track is sampled at a quarter of a pixel and each sample claims every cell within a quarter
-pixel of it), so a peak between two samples of the planner's grid still counts.
+track, densified to chords of a quarter pixel in the source raster, claims every cell it
+enters), so a peak between two samples of the planner's grid still counts.
 
 Frames: leg end points are metres in a projected ``crs`` (the route's planning CRS);
 altitudes and the returned terrain heights are metres of the DEM's vertical datum (AMSL for
@@ -30,7 +30,7 @@ _UNIT_M = {"": 1.0, "m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters
            "ft": 0.3048, "foot": 0.3048, "feet": 0.3048, "international foot": 0.3048,
            "us-ft": 1200 / 3937, "ftus": 1200 / 3937, "us survey foot": 1200 / 3937,
            "us_survey_foot": 1200 / 3937, "foot_us": 1200 / 3937}
-_STEP_PX = 0.25  # sampling step along the track and claim radius, source pixels
+_STEP_PX = 0.25  # chord length of the densified track, source pixels
 
 
 @dataclass(frozen=True)
@@ -96,13 +96,29 @@ def _track_pixels(src, a_xy, b_xy, crs) -> np.ndarray:
     return np.column_stack([a * sx + b * sy + c, d * sx + e * sy + f])
 
 
-def _claimed_cells(px: np.ndarray) -> np.ndarray:
-    """(row, col) of every cell within ``_STEP_PX`` of a sample (unique)."""
-    cells = []
-    for dc in (-_STEP_PX, 0.0, _STEP_PX):
-        for dr in (-_STEP_PX, 0.0, _STEP_PX):
-            cells.append(np.column_stack([np.floor(px[:, 1] + dr), np.floor(px[:, 0] + dc)]))
-    return np.unique(np.concatenate(cells).astype(np.int64), axis=0)
+def _crossed_cells(px: np.ndarray) -> np.ndarray:
+    """(row, col) of every cell the polyline through ``px`` (fractional (col, row)) passes through.
+
+    Exact for the polyline: each chord is cut where it crosses a grid line and the cell of
+    every piece's midpoint is taken, so a cell the track enters by any amount counts, and
+    one it only touches at a corner does not.
+    """
+    p, q = px[:-1], px[1:]
+    d = q - p
+    ts = [np.zeros(len(p)), np.ones(len(p))]
+    for axis in (0, 1):
+        lo, hi = np.minimum(p[:, axis], q[:, axis]), np.maximum(p[:, axis], q[:, axis])
+        line = np.floor(hi)  # chords are < 1 px: at most one grid line strictly inside
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tc = (line - p[:, axis]) / d[:, axis]
+        ts.append(np.where((line > lo) & (line < hi), tc, np.nan))
+    ts = np.sort(np.column_stack(ts), axis=1)  # NaN last
+    a, b = ts[:, :-1], ts[:, 1:]
+    ok = np.isfinite(a) & np.isfinite(b) & (b - a > 1e-12)
+    tm = 0.5 * (a + b)
+    pts = p[:, None, :] + tm[..., None] * d[:, None, :]
+    pts = pts[ok]
+    return np.unique(np.column_stack([np.floor(pts[:, 1]), np.floor(pts[:, 0])]).astype(np.int64), axis=0)
 
 
 def leg_clearances(dem_path: str | os.PathLike, xy: np.ndarray, alt: np.ndarray, crs, *,
@@ -132,12 +148,7 @@ def leg_clearances(dem_path: str | os.PathLike, xy: np.ndarray, alt: np.ndarray,
     out = []
     try:
         with rasterio.open(dem_path) as src:
-            if src.crs is None and assume_crs is None:
-                raise InputError(f"{dem_path}: the raster has no CRS")
-            if src.crs is None:
-                src_crs_holder = _WithCrs(src, as_crs(assume_crs))
-            else:
-                src_crs_holder = src
+            src_crs_holder = _geometry(src, assume_crs)
             if not 1 <= band <= src.count:
                 raise InputError(f"{dem_path}: no band {band} (the raster has {src.count})")
             units = _to_metres(src, band, z_units)
@@ -149,6 +160,15 @@ def leg_clearances(dem_path: str | os.PathLike, xy: np.ndarray, alt: np.ndarray,
     return out
 
 
+def _geometry(src, assume_crs):
+    """The raster's geometry; ``assume_crs`` (as the planner was told) replaces its CRS."""
+    if assume_crs is not None:
+        return _WithCrs(src, as_crs(assume_crs))
+    if src.crs is None:
+        raise InputError(f"{src.name}: the raster has no CRS")
+    return src
+
+
 class _WithCrs:
     """A dataset's geometry with an assumed CRS (for rasters that carry none)."""
 
@@ -158,7 +178,7 @@ class _WithCrs:
 
 def _one_leg(src, geom, band, units, a, b, alt_low, crs) -> LegClearance:
     px = _track_pixels(geom, a, b, crs)
-    cells = _claimed_cells(px)
+    cells = _crossed_cells(px)
     inside = (cells[:, 0] >= 0) & (cells[:, 0] < src.height) & (cells[:, 1] >= 0) & (cells[:, 1] < src.width)
     outside = bool((~inside).any())
     cells = cells[inside]
@@ -175,3 +195,23 @@ def _one_leg(src, geom, band, units, a, b, alt_low, crs) -> LegClearance:
     zmax = float(good.max()) if good.size else np.nan
     clear = float(alt_low - zmax) if np.isfinite(zmax) else np.nan
     return LegClearance(zmax, clear, int(len(cells)), int(bad.sum()), outside)
+
+
+def terrain_at(dem_path: str | os.PathLike, xy: np.ndarray, crs, *, band: int = 1,
+               z_units: str | None = None, assume_crs=None) -> np.ndarray:
+    """Height (m, the DEM's vertical datum) of the source cell containing each point; NaN on nodata."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    with rasterio.open(dem_path) as src:
+        geom = _geometry(src, assume_crs)
+        unit, scale, offset = _to_metres(src, band, z_units)
+        sx, sy = warp_transform(as_crs(crs), as_crs(geom.crs), xy[:, 0], xy[:, 1])
+        inv = ~src.transform
+        col = np.floor(inv.a * np.asarray(sx) + inv.b * np.asarray(sy) + inv.c).astype(np.int64)
+        row = np.floor(inv.d * np.asarray(sx) + inv.e * np.asarray(sy) + inv.f).astype(np.int64)
+        out = np.full(len(xy), np.nan)
+        ok = (row >= 0) & (row < src.height) & (col >= 0) & (col < src.width)
+        for k in np.flatnonzero(ok):
+            v = src.read(band, window=rasterio.windows.Window(int(col[k]), int(row[k]), 1, 1), masked=True)
+            if not np.ma.getmaskarray(v)[0, 0] and np.isfinite(float(v[0, 0])):
+                out[k] = (float(v[0, 0]) * scale + offset) * unit
+    return out

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import rasterio
 
-from uavnav.errors import ConfigError, InputError
+from uavnav.clearance import leg_clearances, terrain_at
+from uavnav.errors import ConfigError, InputError, NoPathError
 from uavnav.fileio import OutputSet
 from uavnav.geo import crs_to_lonlat, crs_to_string
 from uavnav.io.dem import Dem
@@ -118,7 +119,110 @@ class GlobalPlanResult:
     dem_shape: tuple[int, int]  # (rows, cols) in the planning CRS
     dem_cell: tuple[float, float]  # (dx, dy) m
     z_units: str
+    safety: RouteSafety
     written: list[str]
+
+
+@dataclass(frozen=True)
+class RouteSafety:
+    """The route's clearance as measured on the source DEM (:mod:`uavnav.clearance`).
+
+    ``leg_clearance`` (m) per leg after any raise; ``raised`` waypoints whose altitude was
+    raised above the planner's; ``inserted`` waypoints added to keep legs off nodata cells.
+    """
+
+    leg_clearance: tuple[float, ...]
+    raised: int
+    inserted: int
+
+    @property
+    def min_clearance(self) -> float:
+        return float(min(self.leg_clearance))
+
+
+def _waypoint_indices(route) -> np.ndarray:
+    """Index in ``route.path_xy`` of each waypoint (waypoints are vertices of the path)."""
+    out, k = [], 0
+    for w in route.xy:
+        d = np.hypot(*(route.path_xy[k:] - w).T)
+        k += int(np.argmin(d))
+        out.append(k)
+    return np.array(out)
+
+
+def _split_off_nodata(route, dem_path, config: GlobalPlanConfig) -> np.ndarray:
+    """Insert path vertices as waypoints until no leg's track touches a nodata cell.
+
+    Returns, per waypoint of the result, its index among the original waypoints (-1 for an
+    inserted one).
+    """
+    if route.path_xy is None:
+        return np.arange(len(route.xy))
+    idx = list(_waypoint_indices(route))
+    orig = list(range(len(idx)))
+    inserted = 0
+    i = 0
+    while i < len(idx) - 1:
+        a, b = idx[i], idx[i + 1]
+        (leg,) = leg_clearances(dem_path, route.path_xy[[a, b]], np.zeros(2), route.crs, band=config.band,
+                                z_units=config.z_units, assume_crs=config.assume_crs)
+        if leg.nodata == 0 and not leg.outside:
+            i += 1
+            continue
+        if b - a < 2:
+            x, y = route.path_xy[a]
+            raise NoPathError(f"the planned path passes next to nodata cells of {dem_path} near x={x:.0f}, "
+                              f"y={y:.0f} m ({route.crs}) that no straight leg can avoid")
+        idx.insert(i + 1, (a + b) // 2)
+        orig.insert(i + 1, -1)
+        inserted += 1
+    if inserted:
+        route.xy = route.path_xy[idx].copy()
+        route.waypoint_props = [route.waypoint_props[k] if k >= 0 else {} for k in orig]
+    return np.array(orig)
+
+
+def secure_route(route, dem_path, config: GlobalPlanConfig) -> RouteSafety:
+    """Make every straight leg clear the *source* DEM by ``config.agl``, and say so measured.
+
+    The planner computes altitudes on its own (possibly reprojected, resampled) model; here
+    each leg is measured on the raster's own cells (:func:`uavnav.clearance.leg_clearances`):
+    legs touching nodata are split at path vertices, and each waypoint is raised to ``agl``
+    above the highest source cell of the legs that meet there — never lowered. The route's
+    per-waypoint ``terrain_m`` (source cell under the waypoint), ``leg_max_terrain_m`` and
+    ``min_clearance_m`` are then the measured values.
+    """
+    kw = dict(band=config.band, z_units=config.z_units, assume_crs=config.assume_crs)
+    orig = _split_off_nodata(route, dem_path, config)
+    inserted = int(np.sum(orig < 0))
+    n = len(route.xy)
+    # an inserted waypoint gets just the altitude its legs need
+    alt = np.where(orig >= 0, np.asarray(route.alt_amsl, float)[np.maximum(orig, 0)], -np.inf)
+    legs = leg_clearances(dem_path, route.xy, np.zeros(n), route.crs, **kw)
+    leg_max = np.array([lg.max_terrain for lg in legs])
+    need = np.full(n, -np.inf)
+    need[:-1] = leg_max + config.agl
+    need[1:] = np.maximum(need[1:], leg_max + config.agl)
+    new_alt = np.maximum(alt, need)
+    raised = int(np.sum((new_alt > alt + 1e-9) & (orig >= 0)))
+    legs = leg_clearances(dem_path, route.xy, new_alt, route.crs, **kw)
+    if not all(lg.measured for lg in legs) or min(lg.clearance for lg in legs) < config.agl - 1e-6:
+        raise RuntimeError("route clearance could not be established on the source DEM")  # pragma: no cover
+    route.alt_amsl = new_alt
+    ground = terrain_at(dem_path, route.xy, route.crs, **kw)
+    props = route.waypoint_props if len(route.waypoint_props) == n else [{} for _ in range(n)]
+    seg = np.hypot(*np.diff(route.xy, axis=0).T)
+    for i in range(n):
+        last = i == n - 1
+        props[i].update({"terrain_m": round(float(ground[i]), 2),
+                         "leg_length_m": 0.0 if last else round(float(seg[i]), 2),
+                         "leg_max_terrain_m": None if last else round(legs[i].max_terrain, 2),
+                         "min_clearance_m": None if last else round(legs[i].clearance, 2)})
+    route.waypoint_props = props
+    clearance = tuple(lg.clearance for lg in legs)
+    route.props["min_clearance_m"] = round(min(clearance), 2)
+    route.props["clearance_measured_on"] = "source DEM cells (every cell under each straight leg)"
+    return RouteSafety(leg_clearance=clearance, raised=raised, inserted=inserted)
 
 
 def _reprojection_reason(dem: Dem, planning_crs: str | None) -> str | None:
@@ -183,6 +287,9 @@ def plan_global(dem_path: str | os.PathLike, start: tuple[float, float], goal: t
             plan = plan_route(dem, (xs[0], ys[0]), (xs[1], ys[1]), progress=rows, **config.planner_kwargs())
             r = plan.route
             r.props["planning_crs_name"] = pname
+            safety = secure_route(r, dem_path, config)
+            plan.stats["min_clearance_m"] = safety.min_clearance
+            plan.stats["waypoints"] = len(r.xy)
             lon, lat = crs_to_lonlat(r.crs, r.xy[:, 0], r.xy[:, 1])
             if outputs.png:
                 from uavnav.strategic.figure import plot_plan
@@ -197,4 +304,5 @@ def plan_global(dem_path: str | os.PathLike, start: tuple[float, float], goal: t
                 plan=plan, planning_crs=pcrs, planning_crs_name=pname,
                 reprojection=_reprojection_reason(dem, config.planning_crs),
                 dem_shape=(dem.height, dem.width), dem_cell=(dem.dx, dem.dy), z_units=dem.z_units,
+                safety=safety,
                 written=[str(p) for p in (outputs.route, outputs.qgc_plan, outputs.wpl, outputs.png) if p])
