@@ -25,7 +25,7 @@ from pathlib import Path
 
 from uavnav.errors import InputError
 
-#: Marker in every temporary's name (``.NAME.XXXX.tmp.EXT``), also ignored by git.
+#: Marker in every temporary's name (``.NAME.uavnavPID.XXXX.tmp.EXT``), also ignored by git.
 TMP_MARK = ".tmp"
 
 _ACTIVE: contextvars.ContextVar[OutputSet | None] = contextvars.ContextVar("uavnav_output_set",
@@ -41,9 +41,43 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """Remove this tool's temporaries for ``path`` left by runs that no longer exist.
+
+    A temporary's name carries its writer's process id (``.STEM.uavnavPID.XXXX.tmp.EXT``);
+    one whose process is gone (killed with SIGKILL, a power cut) is removed, one of a run
+    still going (the same output written concurrently) is left alone.
+    """
+    removed = []
+    for tmp in path.parent.glob(f".{glob_escape(path.stem)}.uavnav*.*{TMP_MARK}*"):
+        pid = tmp.name[len(path.stem) + 1:].split(".")[1].removeprefix("uavnav")
+        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            removed.append(tmp)
+    return removed
+
+
+def glob_escape(text: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[]" else c for c in text)
+
+
 def _make_temporary(path: Path, suffix: str | None) -> Path:
     suffix = path.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f"{TMP_MARK}{suffix}", dir=path.parent)
+    if path.parent.is_dir():
+        remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.uavnav{os.getpid()}.", suffix=f"{TMP_MARK}{suffix}",
+                               dir=path.parent)
     os.close(fd)
     # mkstemp creates 0600; give the output the permissions a plain open() would.
     umask = os.umask(0)
