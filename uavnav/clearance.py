@@ -212,6 +212,6 @@ def terrain_at(dem_path: str | os.PathLike, xy: np.ndarray, crs, *, band: int = 
         ok = (row >= 0) & (row < src.height) & (col >= 0) & (col < src.width)
         for k in np.flatnonzero(ok):
             v = src.read(band, window=rasterio.windows.Window(int(col[k]), int(row[k]), 1, 1), masked=True)
-            if not np.ma.getmaskarray(v)[0, 0] and np.isfinite(float(v[0, 0])):
+            if not np.ma.getmaskarray(v)[0, 0] and np.isfinite(float(v.astype(float).filled(np.nan)[0, 0])):
                 out[k] = (float(v[0, 0]) * scale + offset) * unit
     return out

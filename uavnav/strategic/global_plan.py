@@ -21,11 +21,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import rasterio
+from rasterio.warp import transform as warp_transform
+from rasterio.warp import transform_bounds
 
 from uavnav.clearance import leg_clearances, terrain_at
 from uavnav.errors import ConfigError, InputError, NoPathError
 from uavnav.fileio import OutputSet
-from uavnav.geo import crs_to_lonlat, crs_to_string
+from uavnav.geo import as_crs, crs_to_lonlat, crs_to_string
 from uavnav.io.dem import Dem
 from uavnav.io.missions import write_qgc_plan, write_wpl
 from uavnav.io.route import write_route
@@ -225,6 +227,57 @@ def secure_route(route, dem_path, config: GlobalPlanConfig) -> RouteSafety:
     return RouteSafety(leg_clearance=clearance, raised=raised, inserted=inserted)
 
 
+def _frame_name(coords_crs: str) -> tuple[str, str]:
+    """(name of the user's frame, axis labels) for messages."""
+    key = coords_crs.strip().lower()
+    if key in ("dem", "raster", "native"):
+        return "the DEM's CRS", "x,y"
+    if as_crs(coords_crs) == as_crs("EPSG:4326"):
+        return "WGS 84", "lon,lat"
+    return coords_crs, "x,y"
+
+
+def check_ends(dem_path, points: dict[str, tuple[float, float]], coords_crs: str, *, band: int = 1,
+               assume_crs: str | None = None) -> None:
+    """Refuse end points outside the raster or on its nodata, in the user's own terms.
+
+    The message gives the point in the frame the user gave it (``coords_crs``), the DEM's
+    extent in that same frame, and for nodata the row/column of the input file itself.
+    """
+    with rasterio.open(dem_path) as src:
+        src_crs = as_crs(assume_crs) if assume_crs else src.crs
+        if src_crs is None:
+            return  # Dem refuses CRS-less rasters with its own message
+        try:
+            own = coords_crs.strip().lower() in ("dem", "raster", "native")
+            user = src_crs if own else as_crs(coords_crs)
+            frame, axes = _frame_name(coords_crs)
+        except Exception:  # noqa: BLE001 - Dem.to_planning names a bad --coords-crs
+            return
+        try:
+            w, s, e, n = transform_bounds(src_crs, user, *src.bounds, densify_pts=21)
+        except Exception:  # noqa: BLE001 - the extent is only for the message
+            w = s = e = n = float("nan")
+        inv = ~src.transform
+        for name, (x, y) in points.items():
+            try:
+                sx, sy = warp_transform(user, src_crs, [x], [y])
+            except Exception:  # noqa: BLE001 - Dem.to_planning reports untransformable points
+                continue
+            col = math.floor(inv.a * sx[0] + inv.b * sy[0] + inv.c)
+            row = math.floor(inv.d * sx[0] + inv.e * sy[0] + inv.f)
+            d = 6 if axes == "lon,lat" else 1
+            ax, ay = axes.split(",")
+            where = f"{name} ({x:.{d}f}, {y:.{d}f}) ({axes}, {frame})"
+            if not (0 <= row < src.height and 0 <= col < src.width):
+                raise InputError(f"{where} is outside the DEM {dem_path}, which covers {ax} "
+                                 f"{w:.{d}f}..{e:.{d}f}, {ay} {s:.{d}f}..{n:.{d}f}")
+            v = src.read(band, window=rasterio.windows.Window(col, row, 1, 1), masked=True)
+            if np.ma.getmaskarray(v)[0, 0] or not np.isfinite(float(v.astype(float).filled(np.nan)[0, 0])):
+                raise InputError(f"{where} lies on a nodata cell of {dem_path} "
+                                 f"(row {row}, col {col} of the file)")
+
+
 def _reprojection_reason(dem: Dem, planning_crs: str | None) -> str | None:
     if not dem.reprojected:
         return None
@@ -280,6 +333,8 @@ def plan_global(dem_path: str | os.PathLike, start: tuple[float, float], goal: t
             pcrs = crs_to_string(dem.crs)
             wkt = dem.crs.to_wkt()
             pname = wkt.split('"')[1] if '"' in wkt else pcrs
+            check_ends(dem_path, {"start": start, "goal": goal}, coords_crs, band=config.band,
+                       assume_crs=config.assume_crs)
             xs, ys = dem.to_planning([start[0], goal[0]], [start[1], goal[1]], coords_crs)
             if not np.all(np.isfinite(np.r_[xs, ys])):
                 raise InputError("start/goal could not be transformed into the DEM's CRS")
