@@ -104,3 +104,44 @@ def route_opt(help: str, required: bool = False, exists: bool = False):
     """``--route route.geojson`` (from plan-global), passed as ``route_path``."""
     return click.option("--route", "route_path", required=required,
                         type=click.Path(exists=exists, dir_okay=False), default=None, help=help)
+
+
+def mission_options(func=None, *, cruise_speed: bool = True):
+    """``--firmware``, ``--vehicle``, ``--altitude-frame``, ``--end`` (and ``--cruise-speed``) of a mission.
+
+    The command receives them as ``mission: MissionSettings`` (see :mod:`uavnav.io.missions`).
+    ``cruise_speed=False``: the command declares ``--cruise-speed`` itself (and passes it on).
+    """
+    if func is None:
+        return functools.partial(mission_options, cruise_speed=cruise_speed)
+    from uavnav.io.missions import ENDS, FIRMWARE, QGC_ALT_MODE, VEHICLE
+
+    names = ["firmware", "vehicle", "altitude_frame", "end"] + (["cruise_speed"] if cruise_speed else [])
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        from uavnav.io.missions import MissionSettings
+
+        vals = {n: kwargs.pop(n) for n in names}
+        if not cruise_speed:
+            vals["cruise_speed"] = kwargs["cruise_speed"]
+        return func(*args, mission=MissionSettings(**vals), **kwargs)
+
+    opts = [
+        click.option("--firmware", type=click.Choice(list(FIRMWARE)), default="px4", show_default=True,
+                     help="Autopilot the mission files are for (.plan firmwareType)."),
+        click.option("--vehicle", type=click.Choice(list(VEHICLE)), default="multirotor", show_default=True,
+                     help="Vehicle class (.plan vehicleType; VTOL take-off/landing items for vtol)."),
+        click.option("--altitude-frame", type=click.Choice(list(QGC_ALT_MODE)), default="amsl",
+                     show_default=True,
+                     help="Mission altitudes: amsl (absolute, MAV_FRAME_GLOBAL), relative (above home = "
+                          "the ground at the start) or terrain (above the DEM under each item, like QGC)."),
+        click.option("--end", type=click.Choice(list(ENDS)), default="rtl", show_default=True,
+                     help="Last mission item: return to launch, land at the goal, or loiter there."),
+    ]
+    if cruise_speed:
+        opts.append(click.option("--cruise-speed", type=float, default=10.0, show_default=True,
+                                 help="Cruise speed written to the mission (DO_CHANGE_SPEED), m/s."))
+    for opt in reversed(opts):
+        wrapper = opt(wrapper)
+    return wrapper

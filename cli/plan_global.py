@@ -6,7 +6,16 @@ import sys
 
 import click
 
-from .options import agl_opt, echo, floats_callback, handle_errors, output_opt, png_opt, progress
+from .options import (
+    agl_opt,
+    echo,
+    floats_callback,
+    handle_errors,
+    mission_options,
+    output_opt,
+    png_opt,
+    progress,
+)
 
 _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
 
@@ -51,17 +60,19 @@ _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
               help="Projected CRS to plan in (default: the DEM's; the UTM zone for geographic DEMs).")
 @output_opt
 @click.option("--qgc-plan", type=click.Path(dir_okay=False), default=None,
-              help="Also write a QGroundControl .plan (AMSL altitudes, absolute mode).")
+              help="Also write a QGroundControl .plan: take-off at home (the ground at the start), cruise "
+                   "speed, the waypoints, then --end (altitudes per --altitude-frame).")
 @click.option("--wpl", type=click.Path(dir_okay=False), default=None,
-              help="Also write a 'QGC WPL 110' .waypoints file (home as item 0).")
+              help="Also write the same mission as a 'QGC WPL 110' .waypoints file (home as item 0).")
 @png_opt
 @click.option("--png-levels", default=None, metavar="J1,J2,...",
               callback=floats_callback(None, "levels J1,J2,..."),
               help="Add panels of the terrain at these levels of detail to the PNG (e.g. 0,2,4).")
+@mission_options
 @handle_errors
 def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, refine_to, corridor, agl,
                 climb_weight, simplify, max_spacing, band, z_units, assume_crs, planning_crs, output,
-                qgc_plan, wpl, png, png_levels) -> None:
+                qgc_plan, wpl, png, png_levels, mission) -> None:
     """Plan a strategic route over a DEM (paper §3, eq. 1).
 
     \b
@@ -85,7 +96,7 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
                               max_spacing=max_spacing, band=band, z_units=z_units, assume_crs=assume_crs,
                               planning_crs=planning_crs)
     outputs = GlobalPlanOutputs(route=output, qgc_plan=qgc_plan, wpl=wpl, png=png,
-                                png_levels=tuple(int(v) for v in png_levels or ()))
+                                png_levels=tuple(int(v) for v in png_levels or ()), mission=mission)
     if sys.stderr.isatty():  # the bar only where a person watches (no stray label in logs)
         with progress(length=1, label="coarse model (DEM rows)") as bar:
             def tick(done, total):

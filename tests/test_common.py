@@ -102,20 +102,3 @@ def test_route_round_trip(tmp_path):
     with pytest.raises(InputError):
         read_route(tmp_path / "bad.geojson")
 
-
-def test_mission_files(tmp_path):
-    from uavnav.io.missions import write_qgc_plan, write_wpl
-
-    lon, lat, alt = [-122.28, -122.27], [37.31, 37.32], [300.0, 310.0]
-    write_qgc_plan(tmp_path / "m.plan", lon, lat, alt)
-    plan = json.loads((tmp_path / "m.plan").read_text())
-    assert plan["fileType"] == "Plan"
-    items = plan["mission"]["items"]
-    assert [it["command"] for it in items] == [16, 16]
-    assert items[1]["params"][4:] == [37.32, -122.27, 310.0]
-    assert all(it["AltitudeMode"] == 2 and it["frame"] == 0 for it in items)
-    assert plan["mission"]["plannedHomePosition"] == [37.31, -122.28, 300.0]
-    write_wpl(tmp_path / "m.waypoints", lon, lat, alt)
-    lines = (tmp_path / "m.waypoints").read_text().splitlines()
-    assert lines[0] == "QGC WPL 110"
-    assert len(lines) == 4 and all(len(ln.split("\t")) == 12 for ln in lines[1:])

@@ -62,11 +62,14 @@ def test_end_to_end_outputs(dem_tif, tmp_path):
     plan = json.loads((out / "route.plan").read_text())
     assert plan["fileType"] == "Plan"
     items = plan["mission"]["items"]
-    assert len(items) == len(wp) and all(i["command"] == 16 and i["AltitudeMode"] == 2 for i in items)
+    # take-off, speed, the waypoints, return to launch
+    nav = [i for i in items if i["command"] == 16]
+    assert [i["command"] for i in items] == [22, 178] + [16] * len(wp) + [20]
+    assert len(nav) == len(wp) and all(i["AltitudeMode"] == 2 for i in nav)
     assert plan["mission"]["plannedHomePosition"][:2] == pytest.approx([la, lo], abs=1e-6)
-    assert [i["Altitude"] for i in items] == pytest.approx([p["alt_amsl_m"] for p in wp], abs=0.01)
+    assert [i["Altitude"] for i in nav] == pytest.approx([p["alt_amsl_m"] for p in wp], abs=0.01)
     wpl = (out / "route.waypoints").read_text().splitlines()
-    assert wpl[0] == "QGC WPL 110" and len(wpl) == len(wp) + 2
+    assert wpl[0] == "QGC WPL 110" and len(wpl) == len(items) + 2
     assert all(len(row.split("\t")) == 12 for row in wpl[1:])
     assert (out / "route.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

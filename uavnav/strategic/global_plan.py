@@ -29,7 +29,7 @@ from uavnav.errors import ConfigError, InputError, NoPathError
 from uavnav.fileio import OutputSet
 from uavnav.geo import as_crs, crs_to_lonlat, crs_to_string
 from uavnav.io.dem import Dem
-from uavnav.io.missions import write_qgc_plan, write_wpl
+from uavnav.io.missions import MissionPath, MissionSettings, write_qgc_plan, write_wpl
 from uavnav.io.route import write_route
 from uavnav.strategic.planner import DEFAULT_WEIGHTS, Plan, plan_route
 
@@ -105,6 +105,7 @@ class GlobalPlanOutputs:
     wpl: str | os.PathLike | None = None
     png: str | os.PathLike | None = None
     png_levels: tuple[int, ...] = field(default_factory=tuple)
+    mission: MissionSettings = field(default_factory=MissionSettings)
 
     def paths(self) -> list[str | os.PathLike]:
         return [p for p in (self.png, self.qgc_plan, self.wpl, self.route) if p]
@@ -350,10 +351,14 @@ def plan_global(dem_path: str | os.PathLike, start: tuple[float, float], goal: t
                 from uavnav.strategic.figure import plot_plan
 
                 plot_plan(outputs.png, dem, plan, lod_levels=list(outputs.png_levels) or None)
-            if outputs.qgc_plan:
-                write_qgc_plan(outputs.qgc_plan, lon, lat, r.alt_amsl)
-            if outputs.wpl:
-                write_wpl(outputs.wpl, lon, lat, r.alt_amsl)
+            if outputs.qgc_plan or outputs.wpl:
+                ground = np.array([w["terrain_m"] for w in r.waypoint_props], float)
+                mission = MissionPath(lon=lon, lat=lat, alt_amsl=r.alt_amsl, home_amsl=float(ground[0]),
+                                      terrain_amsl=ground)
+                if outputs.qgc_plan:
+                    write_qgc_plan(outputs.qgc_plan, mission, outputs.mission)
+                if outputs.wpl:
+                    write_wpl(outputs.wpl, mission, outputs.mission)
             write_route(outputs.route, r)
             return GlobalPlanResult(
                 plan=plan, planning_crs=pcrs, planning_crs_name=pname,
