@@ -252,7 +252,7 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     doc = _geojson(spec, traj, lon, lat, vlon, vlat, clon, clat, cells, pts, ctx.risk, geoid_offset,
                    summary, params, legs, events)
     from uavnav.fileio import atomic_path
-    from uavnav.io.missions import write_qgc_plan
+    from uavnav.io.missions import MissionPath, MissionSettings, write_qgc_plan
 
     # every output goes to a temporary file first; all are renamed together only if all succeed
     with contextlib.ExitStack() as stack:
@@ -273,7 +273,11 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
                                 f"{traj.xyz[n, 2]:.3f}", f"{lat[n]:.8f}", f"{lon[n]:.8f}",
                                 f"{traj.xyz[n, 2]:.3f}", f"{traj.speed[n]:.3f}"])
         if qgc_plan:
-            write_qgc_plan(tmp["plan"], vlon, vlat, traj.vertices[:, 2], cruise_speed=cruise_speed)
+            vk = np.clip(spec.world_to_index(traj.vertices), 0, np.array(spec.shape) - 1)
+            vground = ground[vk[:, 1], vk[:, 2]]
+            path = MissionPath(lon=vlon, lat=vlat, alt_amsl=traj.vertices[:, 2], home_amsl=float(vground[0]),
+                               terrain_amsl=vground)
+            write_qgc_plan(tmp["plan"], path, MissionSettings(cruise_speed=cruise_speed))
         with open(tmp["json"], "w") as fh:
             json.dump(doc, fh, indent=1)
             fh.write("\n")
