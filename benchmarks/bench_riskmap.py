@@ -3,8 +3,8 @@
 For each flight (``FLIGHT.mcap`` + ``FLIGHT.truth.npz``) the same depth maps are fused
 into
 
-* the uavnav risk map (:class:`uavnav.riskmap.RiskMap`: sensor model (5), law (4), DEM prior),
-  with the grid and prior ``uavnav build-riskmap`` builds (:func:`uavnav.riskgrid.build_riskmap`;
+* the uavnav risk map (:class:`uavnav.riskmap.map.RiskMap`: sensor model (5), law (4), DEM prior),
+  with the grid and prior ``uavnav build-riskmap`` builds (:func:`uavnav.riskmap.setup.build_riskmap`;
   ``--route`` sizes it on the route's corridor, as the command's ``--route``);
 * its twin with the footprint's sensor-model values averaged instead of ranked
   (``--footprint-rank 0``, the previous default; "uav-mean"; ``--no-mean`` skips it);
@@ -144,7 +144,7 @@ def project_block(rm: RiskMap, K, w, h, T, far):
         for a in range(3)
     ]
     zc = cam[2]
-    sel = np.flatnonzero((zc > rm.min_range) & (zc < far))
+    sel = np.flatnonzero((zc > rm.sensor.min_range) & (zc < far))
     x, y, z = cam[0].ravel()[sel], cam[1].ravel()[sel], zc.ravel()[sel]
     ui = np.rint(K[0, 0] * x / z + K[0, 1] * y / z + K[0, 2]).astype(np.int64)
     vi = np.rint(K[1, 1] * y / z + K[1, 2]).astype(np.int64)
@@ -237,7 +237,7 @@ def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0, headin
 def cli_riskmap(log_path: Path, truth: Truth, args) -> RiskMap:
     """The fresh risk map ``uavnav build-riskmap LOG --dem DEM [--route R]`` fuses into.
 
-    Built by the command's own :func:`uavnav.riskgrid.build_riskmap` from the same inputs:
+    Built by the command's own :func:`uavnav.riskmap.setup.build_riskmap` from the same inputs:
     the DEM beside the log (``dem.tif``: prior and terrain; without it, the flat prior),
     the route if ``--route`` is given (corridor sizing), else the log's odometry
     trajectory in the map frame (as :func:`uavnav.vision.prepare_vision` gives it) plus
@@ -289,7 +289,7 @@ def run_flight(log_path: Path, args) -> dict:
     rm = cli_riskmap(log_path, truth, args)
     # the same map with the footprint's values averaged (the previous default), same depth maps
     rm_mean = None
-    if getattr(args, "mean", False) and rm.footprint:
+    if getattr(args, "mean", False) and rm.sensor.footprint:
         import argparse as _ap
 
         rm_mean = cli_riskmap(log_path, truth, _ap.Namespace(**{**vars(args), "footprint_rank": 0}))
@@ -365,7 +365,8 @@ def run_flight(log_path: Path, args) -> dict:
         if octo is not None:
             sig = np.sqrt(var)
             usable = (
-                (depth > 0) & np.isfinite(depth) & (sig <= rm.sigma_max) & (sig <= 0.15 * depth + spec.cell)
+                (depth > 0) & np.isfinite(depth) & (sig <= rm.sensor.sigma_max)
+                & (sig <= 0.15 * depth + spec.cell)
             )
             octo.insert(depth, usable, K, T_use[i])
         if (i + 1) % 50 == 0:

@@ -153,7 +153,7 @@ def bench_samples(out_dir, truth_path):
 
     from scipy.ndimage import distance_transform_edt
 
-    from uavnav.grid import read_riskmap
+    from uavnav.io.riskmap_tif import read_riskmap
     from uavnav.sim.truth import Truth
 
     out = Path(out_dir)

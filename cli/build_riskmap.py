@@ -206,7 +206,7 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
         echo(f"wrote {outdir / 'depth.mcap'}" + (f" and {depth_png}" if depth_png else ""))
         for s in summaries[1:]:
             if isinstance(s, dict) and "cells_observed" in s:
-                from uavnav.riskmap.outputs import format_summary
+                from uavnav.riskmap.sink import format_summary
 
                 echo(format_summary(s))
             elif isinstance(s, dict) and "format" not in s:

@@ -114,7 +114,7 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     import numpy as np
 
     from uavnav.geo import as_crs, crs_to_lonlat, lonlat_to_crs
-    from uavnav.grid import read_riskmap
+    from uavnav.io.riskmap_tif import read_riskmap
     from uavnav.io.route import read_route
     from uavnav.tactical import solver as T
     from uavnav.tactical.trajectory import SafetyMap, smooth_path
@@ -295,9 +295,9 @@ def _replay(path, legs, objective_for_leg, ground, alpha, slip, spec):
 
     from uavnav.tactical import solver as T
 
-    if importlib.util.find_spec("uavnav.riskmap.outputs") is None:
+    if importlib.util.find_spec("uavnav.io.riskmap_mcap") is None:
         raise InputError("--replay: not available (uavnav.riskmap_io is missing)")
-    from uavnav.riskmap.outputs import iter_snapshots
+    from uavnav.io.riskmap_mcap import iter_snapshots
 
     rp = None
     out = []

@@ -1,7 +1,10 @@
 """The risk-map options of ``uavnav build-riskmap``, gathered into one ``RiskMapConfig``.
 
 Click option declarations and error conversion only: the settings, their validation and
-the grid / prior / sink factory are in :mod:`uavnav.riskgrid`.
+the grid / prior / sink factory are in :mod:`uavnav.riskmap.setup`. Each option is named
+after its :class:`~uavnav.riskmap.setup.RiskMapConfig` field (``--p-clamp`` ->
+``p_clamp``), so a :class:`~uavnav.errors.ConfigError` on a field becomes a one-line
+error naming the flag (:func:`handle_errors`, exit code 1).
 
 Wiring (in ``cli/build_riskmap.py``)::
 
@@ -21,29 +24,9 @@ import functools
 
 import click
 
-from uavnav.errors import ConfigError
 from uavnav.riskmap.setup import RiskMapConfig
 
-
-def _floats(n_allowed: tuple[int, ...], name: str):
-    def parse(ctx, param, value):
-        if value is None:
-            return None
-        try:
-            vals = tuple(float(v) for v in str(value).split(","))
-        except ValueError:
-            raise click.BadParameter(
-                f"expected {' or '.join(map(str, n_allowed))} comma-separated numbers", param_hint=name
-            ) from None
-        if len(vals) not in n_allowed:
-            raise click.BadParameter(
-                f"expected {' or '.join(map(str, n_allowed))} comma-separated numbers, got {len(vals)}",
-                param_hint=name,
-            )
-        return vals
-
-    return parse
-
+from .options import floats_callback, handle_errors
 
 _OPTIONS = [
     click.option(
@@ -62,7 +45,7 @@ _OPTIONS = [
     ),
     click.option(
         "--bounds",
-        callback=_floats((4, 6), "--bounds"),
+        callback=floats_callback((4, 6), "W,S,E,N[,ZMIN,ZMAX]"),
         default=None,
         metavar="W,S,E,N[,ZMIN,ZMAX]",
         help="Grid extent in the planning CRS (m; altitudes m AMSL); overrides --route/trajectory sizing.",
@@ -72,7 +55,7 @@ _OPTIONS = [
         type=click.FloatRange(min=0, min_open=True),
         default=RiskMapConfig.xi,
         show_default=True,
-        help="Obstacle-depth scale ξ of the sensor model, eq. (5) (m): typical thickness behind a "
+        help="Obstacle-depth scale ξ of the sensor model (5) (m): typical thickness behind a "
         "visible surface.",
     ),
     click.option(
@@ -84,7 +67,7 @@ _OPTIONS = [
     ),
     click.option(
         "--prior-curve",
-        callback=_floats((3,), "--prior-curve"),
+        callback=floats_callback((3,), "P_GROUND,P_HIGH,SCALE"),
         default="0.40,0.05,15",
         show_default=True,
         metavar="P_GROUND,P_HIGH,SCALE",
@@ -93,7 +76,7 @@ _OPTIONS = [
     ),
     click.option(
         "--p-clamp",
-        callback=_floats((2,), "--p-clamp"),
+        callback=floats_callback((2,), "MIN,MAX"),
         default="0.02,0.98",
         show_default=True,
         metavar="MIN,MAX",
@@ -101,7 +84,7 @@ _OPTIONS = [
     ),
     click.option(
         "--r-clamp",
-        callback=_floats((2,), "--r-clamp"),
+        callback=floats_callback((2,), "MIN,MAX"),
         default="0.1192,0.971",
         show_default=True,
         metavar="MIN,MAX",
@@ -172,17 +155,19 @@ _NAMES = [
 ]
 
 
+@handle_errors
+def _make_config(**values) -> RiskMapConfig:
+    """The config, with the command line's errors: a bad field exits 1 with one line naming its flag."""
+    return RiskMapConfig(**values)
+
+
 def riskmap_options(func):
     """Add the risk-map options; the command receives them as ``riskmap_opts: RiskMapConfig``."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         vals = {n: kwargs.pop(n) for n in _NAMES}
-        try:
-            config = RiskMapConfig(**vals)
-        except ConfigError as exc:
-            raise click.BadParameter(exc.reason, param_hint="--" + exc.field.replace("_", "-")) from None
-        return func(*args, riskmap_opts=config, **kwargs)
+        return func(*args, riskmap_opts=_make_config(**vals), **kwargs)
 
     for opt in reversed(_OPTIONS):
         wrapper = opt(wrapper)

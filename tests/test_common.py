@@ -8,7 +8,8 @@ import pytest
 from uavnav.errors import InputError
 from uavnav.fileio import atomic_open
 from uavnav.geo import LocalFrame, ecef_to_geodetic, geodetic_to_ecef
-from uavnav.grid import GridSpec, read_riskmap, write_riskmap
+from uavnav.grid import GridSpec
+from uavnav.io.riskmap_tif import read_riskmap, write_riskmap
 from uavnav.io.route import Route, read_route, write_route
 
 FRAME = LocalFrame(lon0=-122.274, lat0=37.319, h0=100.0, crs="EPSG:32610", geoid_offset=-32.0)

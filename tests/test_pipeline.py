@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from uavnav.geo import lonlat_to_crs
-from uavnav.grid import read_riskmap
+from uavnav.io.riskmap_tif import read_riskmap
 from uavnav.io.route import read_route
 from uavnav.sim.truth import Truth
 

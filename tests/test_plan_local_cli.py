@@ -8,7 +8,8 @@ import pytest
 from click.testing import CliRunner
 from uavnav.cli.main import cli
 
-from uavnav.grid import GridSpec, write_riskmap
+from uavnav.grid import GridSpec
+from uavnav.io.riskmap_tif import write_riskmap
 from uavnav.io.route import Route, read_route, write_route
 
 CRS = "EPSG:32610"
@@ -116,7 +117,7 @@ def test_plan_local_errors_are_one_line_and_leave_no_files(tmp_path, case, msg):
 
 def test_plan_local_replay_reports_changes(tmp_path, monkeypatch):
     """--replay wiring, with riskmap_io.iter_snapshots replaced by in-memory snapshots."""
-    import uavnav.riskmap.outputs as rio
+    import uavnav.io.riskmap_mcap as rio
 
     spec, risk = make_world(tmp_path, building=False)
     route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
@@ -153,8 +154,9 @@ def test_help_names_units_and_frames():
 def test_plan_local_on_the_samples_with_a_real_riskmap_mcap(tmp_path, samples):
     """Risk map fused from the simulator's true depth through RiskMapSink, then plan + --replay;
     the local path must cross no truly occupied cell."""
-    from uavnav.riskmap.map import RiskMap, prior_from_dem
-    from uavnav.riskmap.outputs import RiskMapSink
+    from uavnav.riskmap.map import RiskMap
+    from uavnav.riskmap.prior import prior_from_dem
+    from uavnav.riskmap.sink import RiskMapSink
     from uavnav.sim.truth import Truth
 
     tr = Truth.load(samples / "flight.truth.npz")

@@ -9,23 +9,17 @@ from affine import Affine
 from scipy.integrate import quad
 from scipy.stats import norm
 
-from uavnav.errors import InputError
+from uavnav.errors import ConfigError, InputError
 from uavnav.grid import GridSpec
 from uavnav.io.route import Route
-from uavnav.riskmap.map import (
-    HeightPrior,
-    RiskMap,
-    altitude_span,
-    extent_around_route,
-    extent_around_trajectory,
-    ground_from_dem,
-    logit,
-    make_grid,
-    prior_from_dem,
-    sensor_model,
-    update_logodds,
-    update_probability,
-)
+from uavnav.riskmap._reference import ReferenceRiskMap
+from uavnav.riskmap.grid_setup import altitude_span, extent_around_route, extent_around_trajectory, make_grid
+from uavnav.riskmap.map import RiskMap
+from uavnav.riskmap.model import SensorModel, logit, sensor_model, update_logodds, update_probability
+from uavnav.riskmap.prior import HeightPrior, ground_from_dem, prior_from_dem
+
+# the compiled kernel and its numpy twin (the centre-pixel method)
+ENGINES = {"numba": RiskMap, "numpy": ReferenceRiskMap}
 
 # ---------------------------------------------------------------------------------------
 # a tiny analytic renderer: axis-aligned boxes over a horizontal ground plane
@@ -157,7 +151,7 @@ def wall_setup(prior=0.3):
     spec = cell_grid(-4.0, -30.0, -20.0, 40, 30, 20)  # x -4..76, y -30..30, z -20..20
     wall = (40.0, -200.0, -200.0, 44.0, 200.0, 200.0)  # face at x = 40, 4 m thick
     T = look_at((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
-    return spec, wall, T, RiskMap(spec, prior, xi=2.0)
+    return spec, wall, T, RiskMap(spec, prior, sensor=SensorModel(xi=2.0))
 
 
 def test_wall_seen_head_on_occupied_at_depth_free_before_prior_behind():
@@ -171,7 +165,7 @@ def test_wall_seen_head_on_occupied_at_depth_free_before_prior_behind():
     in_fov = (np.abs(yy) < 0.8 * xx) & (np.abs(zz) < 0.6 * xx) & (xx > 2)
     face = in_fov & (xx == 41.0)
     front = in_fov & (xx < 37.0)
-    behind = xx > 40 + 4 * rm.xi + spec.cell
+    behind = xx > 40 + 4 * rm.sensor.xi + spec.cell
     assert face.sum() > 100 and front.sum() > 1000
     assert np.all(R[face] > 0.8), R[face].min()
     assert np.all(R[front] < 0.2), R[front].max()
@@ -183,7 +177,7 @@ def test_wall_seen_head_on_occupied_at_depth_free_before_prior_behind():
 
 def brute_force_update(rm: RiskMap, depth, var, K, T):
     """Per-cell loop twin of RiskMap.update (no frustum block, no vectorisation)."""
-    spec = rm.spec
+    spec, sm = rm.spec, rm.sensor
     l = rm.logodds.astype(np.float64).copy()
     Tinv = np.linalg.inv(T)
     h, w = depth.shape
@@ -193,7 +187,7 @@ def brute_force_update(rm: RiskMap, depth, var, K, T):
             for j in range(spec.nx):
                 pw = spec.index_to_world([k, i, j])
                 pc = Tinv[:3, :3] @ pw + Tinv[:3, 3]
-                if not (rm.min_range < pc[2] < rm.max_range):
+                if not (sm.min_range < pc[2] < sm.max_range):
                     continue
                 u = K[0, 0] * pc[0] / pc[2] + K[0, 2]
                 v = K[1, 1] * pc[1] / pc[2] + K[1, 2]
@@ -205,12 +199,12 @@ def brute_force_update(rm: RiskMap, depth, var, K, T):
                     continue
                 sig = np.sqrt(dv + spec.cell**2 / 12)
                 if (
-                    sig > rm.sigma_max
-                    or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell
+                    sig > sm.sigma_max
+                    or sig > sm.rel_sigma_max * (d if np.isfinite(d) else sm.max_range) + spec.cell
                 ):
                     continue
                 r0 = rm.prior[k, i, j]
-                p = np.clip(sensor_model(pc[2] - d, sig, rm.xi, r0), *rm.p_clamp)
+                p = np.clip(sensor_model(pc[2] - d, sig, sm.xi, r0), *sm.p_clamp)
                 l0 = logit(r0)
                 l[k, i, j] = np.clip(l[k, i, j] + logit(p) - l0, min(lmin, l0), max(lmax, l0))
     return l
@@ -221,7 +215,7 @@ def test_update_matches_per_cell_brute_force_and_touches_only_the_frustum_block(
     spec = cell_grid(-10.0, -20.0, 0.0, 30, 24, 12)
     rng = np.random.default_rng(1)
     prior = rng.uniform(0.1, 0.6, spec.shape).astype(np.float32)
-    rm = RiskMap(spec, prior, xi=1.5, max_range=60.0, engine=engine, footprint=False)
+    rm = ENGINES[engine](spec, prior, sensor=SensorModel(xi=1.5, max_range=60.0, footprint=False))
     T = look_at((-6.0, -15.0, 18.0), (30.0, 10.0, 2.0))
     depth = render_depth(T, [(20.0, 0.0, 0.0, 26.0, 6.0, 12.0)], ground_z=1.0)
     var = (0.05 + 0.002 * np.nan_to_num(depth, posinf=0) ** 2).astype(np.float32)
@@ -256,8 +250,8 @@ def test_pose_uncertainty_softens_the_update(engine):
     T = look_at((0.13, 0.37, 0.21), (1.0, 0.3711, 0.2107))  # off the cell lattice: no rounding ties
     depth = render_depth(T, [wall])
     var = np.full(depth.shape, 0.1**2)
-    kw = dict(r_clamp=(1e-4, 1 - 1e-4), p_clamp=(1e-4, 1 - 1e-4), engine=engine, footprint=False)
-    sharp, soft = RiskMap(spec, 0.3, **kw), RiskMap(spec, 0.3, **kw)
+    kw = dict(r_clamp=(1e-4, 1 - 1e-4), sensor=SensorModel(p_clamp=(1e-4, 1 - 1e-4), footprint=False))
+    sharp, soft = ENGINES[engine](spec, 0.3, **kw), ENGINES[engine](spec, 0.3, **kw)
     sharp.update(depth, var, K_TEST, T, pose_sigma=0.0)
     cov = np.diag([1.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4])
     soft.update(depth, var, K_TEST, T, pose_sigma=cov)
@@ -265,7 +259,7 @@ def test_pose_uncertainty_softens_the_update(engine):
     cell = (xx == 39.0) & (np.abs(yy) < 5) & (np.abs(zz) < 5)  # 1 m in front of the wall
     assert np.all(soft.probability()[cell] > sharp.probability()[cell] + 0.05)
     # the projected variance is the same in both engines
-    twin = RiskMap(spec, 0.3, **{**kw, "engine": "numpy" if engine == "numba" else "numba"})
+    twin = ENGINES["numpy" if engine == "numba" else "numba"](spec, 0.3, **kw)
     twin.update(depth, var, K_TEST, T, pose_sigma=cov)
     np.testing.assert_allclose(twin.logodds, soft.logodds, atol=2e-4)
 
@@ -356,11 +350,27 @@ def test_grid_extent_helpers():
         make_grid("EPSG:32610", (0, 0, 1e5, 1e5), (0, 200), 1.0)
     with pytest.raises(InputError):
         RiskMap(spec, 1.0)
+    # bad settings name their field
+    with pytest.raises(ConfigError, match="prior"):
+        RiskMap(spec, 1.0)
+    with pytest.raises(ConfigError, match="cell: must be > 0 m"):
+        make_grid("EPSG:32610", (0, 0, 10, 10), (0, 10), 0.0)
+    with pytest.raises(ConfigError, match="corridor: must be >= 0 m"):
+        extent_around_route(route, -1.0)
+    with pytest.raises(ConfigError, match="r_clamp: need 0 < MIN < MAX < 1"):
+        RiskMap(spec, 0.5, r_clamp=(0.9, 0.1))
+    for field, bad in (("xi", dict(xi=0.0)), ("p_clamp", dict(p_clamp=(0.5, 0.2))),
+                       ("max_range", dict(max_range=0.2)), ("footprint_rank", dict(footprint_rank=4))):
+        with pytest.raises(ConfigError, match=f"^{field}: ") as err:
+            SensorModel(**bad)
+        assert err.value.field == field
+    with pytest.raises(ValueError, match="centre-pixel"):
+        ReferenceRiskMap(spec, 0.5)  # the numpy twin has no footprint mode
 
 
 def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
     """Per-cell twin of the footprint mode: 5 samples of the projection, the rank-th largest p."""
-    spec = rm.spec
+    spec, sm = rm.spec, rm.sensor
     l = rm.logodds.astype(np.float64).copy()
     Tinv = np.linalg.inv(T)
     R = T[:3, :3]
@@ -373,7 +383,7 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
         for i in range(spec.ny):
             for j in range(spec.nx):
                 pc = Tinv[:3, :3] @ spec.index_to_world([k, i, j]) + Tinv[:3, 3]
-                if not (rm.min_range < pc[2] < rm.max_range):
+                if not (sm.min_range < pc[2] < sm.max_range):
                     continue
                 uc = K[0, 0] * pc[0] / pc[2] + K[0, 2]
                 vc = K[1, 1] * pc[1] / pc[2] + K[1, 2]
@@ -394,21 +404,21 @@ def brute_force_footprint(rm: RiskMap, depth, var, K, T, cov):
                         continue
                     sig = np.sqrt(dvar + cvar + along)
                     if (
-                        sig > rm.sigma_max
-                        or sig > rm.rel_sigma_max * (d if np.isfinite(d) else rm.max_range) + spec.cell
+                        sig > sm.sigma_max
+                        or sig > sm.rel_sigma_max * (d if np.isfinite(d) else sm.max_range) + spec.cell
                     ):
                         continue
                     s = pc[2] - d
-                    n_hidden += s > 6 * np.sqrt(sig**2 + rm.xi**2)
-                    ps.append(float(sensor_model(s, sig, rm.xi, r0)))
+                    n_hidden += s > 6 * np.sqrt(sig**2 + sm.xi**2)
+                    ps.append(float(sensor_model(s, sig, sm.xi, r0)))
                     used.append(q)
                 if len(ps) < 3 or n_hidden == len(ps):
                     continue
-                if rm.footprint_rank == 0:  # the weighted mean: centre 1/3, the others 1/6
+                if sm.footprint_rank == 0:  # the weighted mean: centre 1/3, the others 1/6
                     p = np.average(ps, weights=[1 / 3 if q == 0 else 1 / 6 for q in used])
                 else:
-                    p = sorted(ps)[-rm.footprint_rank]
-                p = np.clip(p, *rm.p_clamp)
+                    p = sorted(ps)[-sm.footprint_rank]
+                p = np.clip(p, *sm.p_clamp)
                 l0 = logit(r0)
                 l[k, i, j] = np.clip(l[k, i, j] + logit(p) - l0, min(lmin, l0), max(lmax, l0))
     return l
@@ -418,7 +428,7 @@ def test_footprint_mode_matches_per_cell_brute_force():
     spec = cell_grid(-10.0, -20.0, 0.0, 30, 24, 12)
     rng = np.random.default_rng(2)
     prior = rng.uniform(0.1, 0.6, spec.shape).astype(np.float32)
-    rm = RiskMap(spec, prior, xi=2.5, max_range=60.0, footprint=True)
+    rm = RiskMap(spec, prior, sensor=SensorModel(xi=2.5, max_range=60.0, footprint=True))
     T = look_at((-6.0, -15.0, 18.0), (30.0, 10.0, 2.0))
     depth = render_depth(T, [(20.0, 0.0, 0.0, 26.0, 6.0, 12.0)], ground_z=1.0)
     var = (0.05 + 0.002 * np.nan_to_num(depth, posinf=0) ** 2).astype(np.float32)
@@ -429,7 +439,8 @@ def test_footprint_mode_matches_per_cell_brute_force():
     assert st.cells_changed > 500
     np.testing.assert_allclose(rm.logodds, ref, atol=2e-4)
     for rank in (0, 1, 3):  # the weighted mean and the other order statistics
-        rm = RiskMap(spec, prior, xi=2.5, max_range=60.0, footprint=True, footprint_rank=rank)
+        sensor = SensorModel(xi=2.5, max_range=60.0, footprint=True, footprint_rank=rank)
+        rm = RiskMap(spec, prior, sensor=sensor)
         ref = brute_force_footprint(rm, depth, var, K_TEST, T, cov)
         rm.update(depth, var, K_TEST, T, pose_sigma=cov)
         np.testing.assert_allclose(rm.logodds, ref, atol=2e-4)
@@ -450,7 +461,7 @@ def test_too_uncertain_depth_is_no_depth():
     cov = np.diag([0.2, 0.2, 0.1, 1e-5, 1e-5, 4e-5])
     out = []
     for d in (depth, np.where(vague, np.nan, depth)):
-        rm = RiskMap(spec, prior, xi=3.0, max_range=150.0, sigma_max=4.0)
+        rm = RiskMap(spec, prior, sensor=SensorModel(xi=3.0, max_range=150.0, sigma_max=4.0))
         st = rm.update(d, var, K_TEST, T, pose_sigma=cov)
         out.append((rm.logodds.copy(), st))
     assert out[0][1].cells_changed > 1000
@@ -478,7 +489,7 @@ def test_early_tile_tests_change_nothing(monkeypatch, holes):
     out = {}
     for tile in (0, 8):
         monkeypatch.setattr(riskmap, "HIDDEN_TILE", tile)
-        rm = RiskMap(spec, prior, xi=3.0, max_range=150.0)
+        rm = RiskMap(spec, prior, sensor=SensorModel(xi=3.0, max_range=150.0))
         st = rm.update(depth, var, K_TEST, T, pose_sigma=cov)
         out[tile] = (rm.logodds.copy(), rm.observations.copy(), st)
     np.testing.assert_array_equal(out[0][0], out[8][0])

@@ -12,10 +12,13 @@ from test_riskmap import H_TEST, K_TEST, W_TEST, look_at, render_depth
 from uavnav.cli.riskmap_options import riskmap_options
 
 from uavnav.errors import ConfigError, InputError
-from uavnav.grid import GridSpec, read_riskmap
+from uavnav.grid import GridSpec
+from uavnav.io.riskmap_mcap import iter_snapshots, read_grid_metadata
+from uavnav.io.riskmap_tif import read_riskmap
 from uavnav.riskmap.map import RiskMap
-from uavnav.riskmap.outputs import RiskMapSink, iter_snapshots, read_grid_metadata
+from uavnav.riskmap.model import SensorModel
 from uavnav.riskmap.setup import RiskMapConfig, build_riskmap_sink
+from uavnav.riskmap.sink import RiskMapSink
 
 CRS = "EPSG:32610"
 W0, N0, Z0 = 550000.0, 4130080.0, 100.0
@@ -41,7 +44,7 @@ def test_geotiff_round_trip_and_mcap_snapshots(tmp_path):
     prior = np.full(spec.shape, 0.3, np.float32)
     ground = np.full((spec.ny, spec.nx), Z0 + 4.0, np.float32)
     box = (W0 + 70.0, N0 - 46.0, Z0 + 4.0, W0 + 76.0, N0 - 34.0, Z0 + 24.0)
-    rm = RiskMap(spec, prior, xi=2.0)
+    rm = RiskMap(spec, prior, sensor=SensorModel(xi=2.0))
     with RiskMapSink(
         rm,
         tmp_path,
@@ -167,10 +170,15 @@ def test_riskmap_options_and_sink_factory(tmp_path):
         RiskMapConfig(r_clamp=(0.5, 0.4))
     assert isinstance(err.value, InputError) and err.value.field == "r_clamp"
     r = CliRunner().invoke(cmd, ["--r-clamp", "0.5,0.4"])
-    assert r.exit_code != 0 and "Invalid value for --r-clamp: need 0 < MIN < MAX < 1, got 0.5,0.4" in r.output
-    for bad in (dict(bounds=(1.0, 2.0, 3.0)), dict(xi=0.0), dict(prior=1.0), dict(cell=-1.0)):
-        with pytest.raises(ConfigError):
+    assert r.exit_code == 1 and r.output.strip() == "Error: --r-clamp: need 0 < MIN < MAX < 1, got 0.5,0.4"
+    r = CliRunner().invoke(cmd, ["--prior-curve", "1.5,0.05,15"])
+    assert r.exit_code == 1
+    assert r.output.strip() == "Error: --prior-curve: P_GROUND must be in (0, 1), got 1.5"
+    for bad in (dict(bounds=(1.0, 2.0, 3.0)), dict(xi=0.0), dict(prior=1.0), dict(cell=-1.0),
+                dict(sigma_max=0.0), dict(footprint_rank=5), dict(prior_curve=(0.4, 0.05, 0.0))):
+        with pytest.raises(ConfigError) as err:
             RiskMapConfig(**bad)
+        assert err.value.field == next(iter(bad))
     assert W_TEST == 320 and H_TEST == 240
 
 

@@ -9,8 +9,9 @@ so the benchmark scores the very grid and prior the command writes::
     ...  # sink.update(stamp, depth, var, K, T_map_cam, pose_cov) per frame; sink.close()
 
 The grid covers, in order of precedence, ``bounds``, the route's corridor, or the flown
-trajectory plus the camera's useful range (:func:`uavnav.riskmap.make_grid`); its
-altitude axis spans the terrain to the highest flight altitude plus ``z_margin``.
+trajectory plus the camera's useful range (:mod:`uavnav.riskmap.grid_setup`); its
+altitude axis spans the terrain to the highest flight altitude plus ``z_margin``. With a
+DEM the prior follows the terrain (:mod:`uavnav.riskmap.prior`).
 """
 
 from __future__ import annotations
@@ -21,9 +22,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from uavnav.errors import ConfigError, InputError
+from uavnav.riskmap.grid_setup import altitude_span, extent_around_route, extent_around_trajectory, make_grid
+from uavnav.riskmap.model import SensorModel, probability_interval
+from uavnav.riskmap.prior import HeightPrior, ground_from_dem, prior_from_dem
 
 if TYPE_CHECKING:
     from uavnav.riskmap.map import RiskMap
+    from uavnav.riskmap.sink import RiskMapSink
 
 
 @dataclass(frozen=True)
@@ -40,11 +45,11 @@ class RiskMapConfig:
         Grid extent in the planning CRS (m; altitudes m AMSL); overrides the sizing from
         the route or trajectory.
     xi : float
-        Obstacle-depth scale ξ of the sensor model, eq. (5) (m).
+        Obstacle-depth scale ξ of the sensor model (5) (m).
     prior : float
         Flat prior occupancy R0 without a DEM.
     prior_curve : (P_GROUND, P_HIGH, SCALE)
-        With a DEM: the :class:`~uavnav.riskmap.HeightPrior` above the terrain.
+        With a DEM: the :class:`~uavnav.riskmap.prior.HeightPrior` above the terrain.
     p_clamp, r_clamp : (MIN, MAX)
         Clamps of the sensor model's probability and of the map's probability.
     max_range : float
@@ -61,7 +66,7 @@ class RiskMapConfig:
         Sensor model at 5 points of the cell's image footprint (else the centre pixel).
     footprint_rank : int
         The footprint's ``footprint_rank``-th largest sensor-model value is the cell's
-        (1, 2 or 3; 0: their weighted mean; :class:`~uavnav.riskmap.RiskMap`).
+        (1, 2 or 3; 0: their weighted mean; :class:`~uavnav.riskmap.model.SensorModel`).
     """
 
     cell: float = 2.0
@@ -80,10 +85,7 @@ class RiskMapConfig:
     footprint_rank: int = 2
 
     def __post_init__(self):
-        for name in ("p_clamp", "r_clamp"):
-            lo, hi = getattr(self, name)
-            if not 0 < lo < hi < 1:
-                raise ConfigError(name, f"need 0 < MIN < MAX < 1, got {lo},{hi}")
+        probability_interval("r_clamp", self.r_clamp)
         if self.bounds is not None and len(self.bounds) not in (4, 6):
             raise ConfigError("bounds", f"need W,S,E,N or W,S,E,N,ZMIN,ZMAX, got {len(self.bounds)} numbers")
         if len(self.prior_curve) != 3:
@@ -92,22 +94,41 @@ class RiskMapConfig:
         checks = (
             ("cell", self.cell > 0, "must be > 0 m"),
             ("corridor", self.corridor >= 0, "must be >= 0 m"),
-            ("xi", self.xi > 0, "must be > 0 m"),
             ("prior", 0 < self.prior < 1, "must be in (0, 1)"),
-            ("max_range", self.max_range > 0, "must be > 0 m"),
-            ("sigma_max", self.sigma_max is None or self.sigma_max > 0, "must be > 0 m"),
             ("z_margin", self.z_margin >= 0, "must be >= 0 m"),
             ("snapshot_every", self.snapshot_every >= 0, "must be >= 0 s"),
-            ("footprint_rank", self.footprint_rank in (0, 1, 2, 3), "must be 0, 1, 2 or 3"),
         )
         for name, ok, reason in checks:
             if not ok:
                 raise ConfigError(name, f"{reason}, got {getattr(self, name)}")
+        self.sensor(dem=True)  # ξ, p_clamp, max_range, sigma_max, footprint_rank
+        try:
+            self.height_prior()
+        except ConfigError as exc:  # a field of the curve: P_GROUND, P_HIGH or SCALE
+            raise ConfigError("prior_curve", f"{exc.field.upper()} {exc.reason}") from None
+
+    def sensor(self, dem: bool) -> SensorModel:
+        """The map's sensor model; ``sigma_max`` None becomes 4 m with the DEM prior (``dem``), else 2 m."""
+        sigma_max = self.sigma_max
+        if sigma_max is None:
+            sigma_max = 4.0 if dem else 2.0
+        return SensorModel(
+            xi=self.xi,
+            p_clamp=self.p_clamp,
+            sigma_max=sigma_max,
+            max_range=self.max_range,
+            footprint=self.footprint,
+            footprint_rank=self.footprint_rank,
+        )
+
+    def height_prior(self) -> HeightPrior:
+        """The prior above the terrain, from ``prior_curve``."""
+        return HeightPrior(*self.prior_curve)
 
 
 @dataclass
 class FlightRiskMap:
-    """A fresh risk map for one flight, ready for :class:`~uavnav.riskmap_io.RiskMapSink`."""
+    """A fresh risk map for one flight, ready for :class:`~uavnav.riskmap.sink.RiskMapSink`."""
 
     map: RiskMap  # grid (``map.spec``), prior and sensor-model settings
     ground: np.ndarray  # (ny, nx) float32 terrain m AMSL per column, NaN without a DEM
@@ -122,15 +143,15 @@ def build_riskmap(
     trajectory=None,
     crs: str | None = None,
 ) -> FlightRiskMap:
-    """Size the grid, build the prior and the :class:`~uavnav.riskmap.RiskMap`.
+    """Size the grid, build the prior and the :class:`~uavnav.riskmap.map.RiskMap`.
 
     Parameters
     ----------
     config : RiskMapConfig
-    route : uavnav.route.Route, optional
+    route : uavnav.io.route.Route, optional
         Sizes the grid (corridor of ``config.corridor`` m) and gives flight altitudes.
     dem_path : path, optional
-        DEM for the prior (:func:`~uavnav.riskmap.prior_from_dem`) and the terrain per column.
+        DEM for the prior (:func:`~uavnav.riskmap.prior.prior_from_dem`) and the terrain per column.
     trajectory : ndarray (M, 3), optional
         Flown positions in the map frame (x, y m in ``crs``, z m AMSL); sizes the grid
         without a route (plus ``config.max_range``) and gives flight altitudes.
@@ -143,21 +164,12 @@ def build_riskmap(
         No CRS, nothing to size the grid or its altitude axis with, or a grid too large.
     """
     # imported here: the CLI builds a RiskMapConfig without paying for numba
-    from uavnav.riskmap.map import (
-        HeightPrior,
-        RiskMap,
-        altitude_span,
-        extent_around_route,
-        extent_around_trajectory,
-        ground_from_dem,
-        make_grid,
-        prior_from_dem,
-    )
+    from uavnav.riskmap.map import RiskMap
 
     if crs is None:
         crs = route.crs if route is not None else None
     if crs is None:
-        raise InputError("no planning CRS: give --dem or a log with a geodetic origin")
+        raise InputError("no planning CRS: give a DEM, a route or a log with a geodetic origin")
     traj = None if trajectory is None else np.asarray(trajectory, float).reshape(-1, 3)
     if config.bounds is not None:
         bounds = tuple(config.bounds[:4])
@@ -166,7 +178,8 @@ def build_riskmap(
     elif traj is not None and len(traj):
         bounds = extent_around_trajectory(traj, config.max_range)
     else:
-        raise InputError("cannot size the risk map: give --route, --bounds or a log with odometry")
+        raise InputError("cannot size the risk map: give a route, bounds or a trajectory "
+                         "(a log with odometry)")
 
     flight_z = []
     if traj is not None and len(traj):
@@ -185,30 +198,18 @@ def build_riskmap(
         z_span = tuple(config.bounds[4:])
     else:
         if flight_z.size == 0:
-            raise InputError("no flight altitudes to size the altitude axis: give --bounds W,S,E,N,ZMIN,ZMAX")
+            raise ConfigError("bounds", "no flight altitudes to size the altitude axis: "
+                              "give W,S,E,N,ZMIN,ZMAX")
         z_span = altitude_span(ground, flight_z, margin=config.z_margin, reach=config.max_range)
     spec = make_grid(crs, bounds, z_span, config.cell)
     if dem_path is not None:
-        curve = HeightPrior(*config.prior_curve)
+        curve = config.height_prior()
         prior = prior_from_dem(spec, ground, curve, flat=config.prior)
         prior_desc = curve.describe()
     else:
         prior = config.prior
         prior_desc = f"flat R0 = {config.prior:g} (no DEM)"
-    sigma_max = config.sigma_max
-    if sigma_max is None:
-        sigma_max = 4.0 if dem_path is not None else 2.0
-    rm = RiskMap(
-        spec,
-        prior,
-        xi=config.xi,
-        p_clamp=config.p_clamp,
-        r_clamp=config.r_clamp,
-        max_range=config.max_range,
-        sigma_max=sigma_max,
-        footprint=config.footprint,
-        footprint_rank=config.footprint_rank,
-    )
+    rm = RiskMap(spec, prior, sensor=config.sensor(dem=dem_path is not None), r_clamp=config.r_clamp)
     tags = {"UAVNAV_PRIOR_MODEL": prior_desc, "UAVNAV_CELL_SIZE_M": f"{spec.cell:g}"}
     return FlightRiskMap(map=rm, ground=ground, tags=tags)
 
@@ -222,13 +223,13 @@ def build_riskmap_sink(
     crs: str | None = None,
     outdir,
     png=None,
-):
-    """:func:`build_riskmap`, wrapped in the :class:`~uavnav.riskmap_io.RiskMapSink` writing ``outdir``.
+) -> RiskMapSink:
+    """:func:`build_riskmap`, wrapped in the :class:`~uavnav.riskmap.sink.RiskMapSink` writing ``outdir``.
 
-    ``png``: optional path of the figure (:func:`~uavnav.riskmap_io.plot_riskmap`).
+    ``png``: optional path of the figure (:func:`~uavnav.riskmap.figure.plot_riskmap`).
     The sink writes ``riskmap.mcap`` with a snapshot every ``config.snapshot_every`` s.
     """
-    from uavnav.riskmap.outputs import RiskMapSink
+    from uavnav.riskmap.sink import RiskMapSink
 
     built = build_riskmap(config, route=route, dem_path=dem_path, trajectory=trajectory, crs=crs)
     return RiskMapSink(
