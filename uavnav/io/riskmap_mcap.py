@@ -155,60 +155,37 @@ class RiskMapMcapWriter:
         """Write the MCAP summary and footer (before the file is closed)."""
         self._writer.finish()
 
-    def _write_static_tf(self, t: float) -> None:
-        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-        from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    def _write(self, topic: str, message, t: float) -> None:
+        ns = _ns(t)
+        self._writer.write_message(topic, message, log_time=ns, publish_time=ns)
 
-        o = self.origin
-        self._writer.write_message(
-            "/tf_static",
-            FrameTransform(
-                timestamp=_timestamp(t),
-                parent_frame_id=MAP_FRAME,
-                child_frame_id=GRID_FRAME,
-                translation=Vector3(x=o[0], y=o[1], z=o[2]),
-                rotation=_quat(np.eye(3)),
-            ),
-            log_time=_ns(t),
-            publish_time=_ns(t),
-        )
-        self._static_written = True
+    def _write_transform(self, topic: str, t: float, parent: str, child: str, translation, rotation) -> None:
+        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+
+        message = FrameTransform(timestamp=_timestamp(t), parent_frame_id=parent, child_frame_id=child,
+                                 translation=translation, rotation=rotation)
+        self._write(topic, message, t)
 
     def write_pose(self, t: float, T_map_cam: np.ndarray) -> None:
         """The camera pose at ``t`` (s): ``/riskmap/camera_pose`` and ``/tf`` (the first also ``/tf_static``).
 
         ``T_map_cam`` (4, 4): camera optical frame -> map frame (x, y m in the CRS, z m AMSL).
         """
-        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
         from foxglove_schemas_protobuf.Pose_pb2 import Pose
         from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
         from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 
         if not self._static_written:
-            self._write_static_tf(t)
-        T = T_map_cam
-        p = T[:3, 3] - self.origin
-        q = _quat(T[:3, :3])
-        ns = _ns(t)
+            o = self.origin
+            self._write_transform("/tf_static", t, MAP_FRAME, GRID_FRAME, Vector3(x=o[0], y=o[1], z=o[2]),
+                                  _quat(np.eye(3)))
+            self._static_written = True
+        p = T_map_cam[:3, 3] - self.origin
+        q = _quat(T_map_cam[:3, :3])
         v = Vector3(x=p[0], y=p[1], z=p[2])
-        self._writer.write_message(
-            POSE_TOPIC,
-            PoseInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME, pose=Pose(position=v, orientation=q)),
-            log_time=ns,
-            publish_time=ns,
-        )
-        self._writer.write_message(
-            "/tf",
-            FrameTransform(
-                timestamp=_timestamp(t),
-                parent_frame_id=GRID_FRAME,
-                child_frame_id=CAMERA_FRAME,
-                translation=v,
-                rotation=q,
-            ),
-            log_time=ns,
-            publish_time=ns,
-        )
+        pose = PoseInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME, pose=Pose(position=v, orientation=q))
+        self._write(POSE_TOPIC, pose, t)
+        self._write_transform("/tf", t, GRID_FRAME, CAMERA_FRAME, v, q)
 
     def write_snapshot(self, t: float, risk: np.ndarray, positions: np.ndarray) -> None:
         """One snapshot at ``t`` (s): R (nz, ny, nx) and the camera positions so far (M, 3), map frame."""
@@ -217,24 +194,13 @@ class RiskMapMcapWriter:
         from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
         from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 
-        ns = _ns(t)
-        self._writer.write_message(
-            VOXEL_TOPIC,
-            voxel_grid_message(t, risk, self.spec),
-            log_time=ns,
-            publish_time=ns,
-        )
+        self._write(VOXEL_TOPIC, voxel_grid_message(t, risk, self.spec), t)
         ident = Quaternion(x=0, y=0, z=0, w=1)
         track = np.asarray(positions) - self.origin
         if len(track) > 1000:  # keep each message small on long flights: at most ~1000 poses
             track = np.concatenate([track[:: -(-len(track) // 1000)], track[-1:]])
         poses = [Pose(position=Vector3(x=p[0], y=p[1], z=p[2]), orientation=ident) for p in track]
-        self._writer.write_message(
-            TRAJ_TOPIC,
-            PosesInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME, poses=poses),
-            log_time=ns,
-            publish_time=ns,
-        )
+        self._write(TRAJ_TOPIC, PosesInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME, poses=poses), t)
 
 
 # ---------------------------------------------------------------------------------------

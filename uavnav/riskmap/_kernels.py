@@ -79,6 +79,20 @@ def hidden_tiles(depth, var, var_al_min, var_al_max, xi, sigma_max, rel_sigma_ma
     its samples (s < -8 sqrt(σ² + ξ²): p = 0, see the kernel), where every pixel of the
     tile and its neighbours is usable (else -inf).
 
+    Parameters
+    ----------
+    depth, var : ndarray (H, W)
+        Depth (m along the optical axis; +inf sky, NaN none) and its variance (m²).
+    var_al_min, var_al_max : float
+        Least and largest along-ray variance of a cell (m²): the cell's extent and the
+        pose error.
+    xi, sigma_max, rel_sigma_max, max_range : float
+        The sensor model's settings (:class:`~uavnav.riskmap.model.SensorModel`).
+    cell : float
+        Cell size (m).
+    tile : int
+        Tile size (px).
+
     Returns
     -------
     ndarray (2, ceil(H / tile), ceil(W / tile)) float32, m along the optical axis: the
@@ -139,7 +153,11 @@ def _tiles_kernel(d, v, var_al_min, var_al_max, xi, sigma_max, rel_sigma_max, ma
 
 @nb.njit(cache=True, inline="always")
 def _apply_law4(logodds, l0, obs, k, i, j, lp, lmin, lmax, seen):
-    """Law (4) in log-odds with the map's clamp for one cell; returns 1 if it changed."""
+    """Updating law (4) in log-odds with the map's clamp for one cell; returns 1 if it changed.
+
+    ``lp`` is logit(p) of the cell's sensor model (5) value; the clamp [lmin, lmax] is
+    widened to include the cell's prior log-odds; ``seen`` counts an unchanged cell as observed.
+    """
     lc0 = l0[k, i, j]
     lold = logodds[k, i, j]
     lnew = lold + lp - lc0
@@ -208,6 +226,46 @@ def update_kernel(
     sample would be unusable or hidden; and it takes p = 0 without lookups before
     ``tiles[1]``, where every sample would be usable, in the image and far in front
     of its surface. Both give the result of the full evaluation.
+
+    Parameters
+    ----------
+    logodds, l0, prior : ndarray (nz, ny, nx) float32
+        The map's log-odds (updated in place), the prior's log-odds and the prior R_0.
+    obs : ndarray (nz, ny, nx) uint16
+        Observation counts (updated in place).
+    k0, k1, i0, i1, j0, j1 : int
+        The block (layers, rows, columns).
+    west, north, zb, cell : float
+        Grid geometry (m, map frame; ``zb`` the bottom of layer 0).
+    Rt, t : ndarray (3, 3), (3,)
+        Map -> camera rotation (R_map_cam transposed) and the camera position (m, map frame).
+    K : ndarray (3, 3)
+        Intrinsics (px).
+    depth, var : ndarray (H, W) float32
+        Depth (m along the optical axis) and its variance (m²).
+    min_range, far : float
+        Cells between these distances (m along the optical axis) are visited.
+    cell_var, pos_cov_cam, ang_cov_cam, const_var : float, (3, 3), (3, 3), float
+        The cell's variance c²/12 (m²), the pose's position (m²) and attitude (rad²)
+        covariances in camera axes, a variance added along every ray (m²).
+    sigma_max, rel_sigma_max, max_range, xi, pmin, pmax : float
+        The sensor model's settings (:class:`~uavnav.riskmap.model.SensorModel`).
+    lmin, lmax : float
+        The map clamp in log-odds (widened per cell to include its prior).
+    n_samples, rank, min_used : int
+        Footprint samples (5, or 1 for the centre pixel), the order statistic taken
+        (0: the weighted mean) and the usable samples a cell needs.
+    lat_to_depth : float
+        With the centre pixel only: the weight of the lateral pose variance added as depth variance.
+    tiles : ndarray (2, ceil(H / tile), ceil(W / tile)) float32
+        :func:`hidden_tiles`'s bounds (m along the optical axis); unused when ``tile`` is 0.
+    tile : int
+        Tile size (px) of ``tiles``; 0 turns the early tests off.
+
+    Returns
+    -------
+    (int, int, int)
+        Cells in view, cells measured (enough usable depth), cells changed.
     """
     h, w = depth.shape
     fx, sk, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
