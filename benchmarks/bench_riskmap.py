@@ -98,7 +98,7 @@ def noisy_depth(
 class EstimatedDepth:
     """Part 1's depth on the logged images, through the CLI's own code path.
 
-    :func:`uavnav.vision.prepare_vision` + :class:`uavnav.vision.DepthPipeline` (odometry
+    :func:`uavnav.vision.pipeline.prepare_vision` + :class:`uavnav.vision.pipeline.DepthPipeline` (odometry
     fused with its twist, the dead-reckoned frame-to-frame motion, the estimated motion
     sigma), exactly as ``uavnav build-riskmap`` runs them; frames in the log's order.
     """
@@ -119,7 +119,7 @@ class EstimatedDepth:
         self._frames = self.pipeline.frames(max_frames=n)
 
     def next(self):
-        """The next :class:`uavnav.vision.DepthFrame` (depth, var, T_map_cam, pose_cov...)."""
+        """The next :class:`uavnav.vision.pipeline.DepthFrame` (depth, var, T_map_cam, pose_cov...)."""
         return next(self._frames)
 
 
@@ -221,7 +221,7 @@ class OctoMapBaseline:
 def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0, heading_window: float = 4.0):
     """T_map_cam and pose covariance at the image stamps, as ``build-riskmap`` hands them to the map.
 
-    The log's odometry conditioned like the CLI does (:func:`uavnav.vision.prepare_vision`:
+    The log's odometry conditioned like the CLI does (:func:`uavnav.vision.pipeline.prepare_vision`:
     pose fused with its twist) and mapped to the truth's CRS.
     """
     from uavnav.io.flightlog import open_log
@@ -230,7 +230,7 @@ def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0, headin
     with open_log(log_path) as log:
         setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,
                                odom_smoothing=odom_smoothing, heading_window=heading_window)
-        T, cov, _ok = camera_poses_map(log, setup.frame, truth.stamps)
+        T, cov, _ok = camera_poses_map(log, setup, truth.stamps)
     return T, cov
 
 
@@ -240,7 +240,7 @@ def cli_riskmap(log_path: Path, truth: Truth, args) -> RiskMap:
     Built by the command's own :func:`uavnav.riskgrid.build_riskmap` from the same inputs:
     the DEM beside the log (``dem.tif``: prior and terrain; without it, the flat prior),
     the route if ``--route`` is given (corridor sizing), else the log's odometry
-    trajectory in the map frame (as :func:`uavnav.vision.prepare_vision` gives it) plus
+    trajectory in the map frame (as :func:`uavnav.vision.pipeline.prepare_vision` gives it) plus
     ``--max-range``. So the scores are those of the grid and prior the command writes.
     """
     from uavnav.io.flightlog import open_log

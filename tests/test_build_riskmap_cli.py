@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from test_mcaplog import ORIGIN, write_flight
+from test_flightlog import ORIGIN, write_flight
 from uavnav.cli.main import cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -140,6 +140,15 @@ def test_truncated_log_reports_the_break_and_still_writes(flight, tmp_path):
     assert 0 < len(topics["/depth/image"]) < 10
 
 
+def test_motion_sigma_option_is_checked(flight, tmp_path):
+    d, _ = flight
+    res = run(d / "f.mcap", "-o", tmp_path / "o", "--motion-sigma", "0.01")
+    assert res.exit_code == 2 and "M,RAD" in res.output
+    res = run(d / "f.mcap", "-o", tmp_path / "o", "--motion-sigma", "-1,0")
+    assert res.exit_code == 1 and "--motion-sigma: " in res.output and ">= 0" in res.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_existing_output_is_not_half_overwritten(flight, tmp_path):
     d, _ = flight
     out = tmp_path / "o"
@@ -148,6 +157,45 @@ def test_existing_output_is_not_half_overwritten(flight, tmp_path):
     res = run(d / "f.mcap", "-o", out, "--image-topic", "/odom")
     assert res.exit_code == 1 and "not a image type" in res.output
     assert (out / "depth.mcap").read_bytes() == b"old"
+
+
+def test_outputs_appear_together_or_not_at_all(flight, tmp_path, monkeypatch):
+    """A failure after every sink has closed (their files written, not yet renamed) leaves no
+    new file, and the outputs of an earlier run byte-identical."""
+    from uavnav.io.depth_mcap import PanelRecorder
+
+    d, _ = flight
+    out = tmp_path / "o"
+    out.mkdir()
+    old = {"depth.mcap": b"old depth", "riskmap.tif": b"old map", "riskmap.mcap": b"old replay"}
+    for name, data in old.items():
+        (out / name).write_bytes(data)
+    (tmp_path / "p.png").write_bytes(b"old png")
+    write = PanelRecorder.write
+
+    def fail_after_writing(self):
+        write(self)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(PanelRecorder, "write", fail_after_writing)
+    res = run(d / "f.mcap", "-o", out, "--max-frames", "4", "--png", tmp_path / "p.png")
+    assert res.exit_code == 1 and "No space left on device" in res.output
+    assert sorted(p.name for p in out.iterdir()) == sorted(old)
+    for name, data in old.items():
+        assert (out / name).read_bytes() == data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o", "p.png"]
+    assert (tmp_path / "p.png").read_bytes() == b"old png"
+    # a new output directory is not left behind either
+    res = run(d / "f.mcap", "-o", tmp_path / "new" / "o", "--max-frames", "4", "--png", tmp_path / "q.png")
+    assert res.exit_code == 1 and not (tmp_path / "new").exists() and not (tmp_path / "q.png").exists()
+    monkeypatch.undo()
+    # the same run without the failure writes them all
+    res = run(d / "f.mcap", "-o", out, "--max-frames", "4", "--png", tmp_path / "p.png")
+    assert res.exit_code == 0, res.output
+    written = {p.name for p in out.iterdir()}
+    assert {"depth.mcap", "riskmap.tif", "riskmap.mcap", "riskmap_prior.tif"} <= written
+    assert (out / "depth.mcap").read_bytes() != old["depth.mcap"]
+    assert (tmp_path / "p_depth.png").stat().st_size > 1000
 
 
 def test_sample_flight_end_to_end(samples, tmp_path):

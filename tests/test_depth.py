@@ -245,16 +245,17 @@ def test_pyramid_intrinsics_follow_pyrdown():
 
 
 def test_estimator_over_a_synthetic_flight_is_accurate_and_calibrated(tmp_path):
-    from test_mcaplog import write_flight
+    from test_flightlog import write_flight
 
     from uavnav.io.flightlog import open_log
+    from uavnav.vision.odometry import Odometry
 
     truth = write_flight(tmp_path / "f.mcap", n_frames=16, width=200, height=150)
     with open_log(tmp_path / "f.mcap") as log:
         cam = log.camera
         est = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=(0.005, 2e-4))
         covs, cals, rels, sig_prev = [], [], [], None
-        for fr, Zt in zip(log.frames(), truth["depth"], strict=True):
+        for fr, Zt in zip(Odometry.as_logged(log.odometry).frames(log), truth["depth"], strict=True):
             res = est.update(fr.image, fr.T_enu_cam)
             fin = np.isfinite(res.depth) & np.isfinite(Zt)
             if fr.index < 3:

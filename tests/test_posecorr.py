@@ -58,8 +58,8 @@ def test_heading_correction_on_the_sample_log_brings_the_map_yaw_to_the_truth():
     for hw in (0.0, 4.0):
         with open_log(SAMPLES / "flight.mcap") as log:
             setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset, heading_window=hw)
-            T, cov, ok = camera_poses_map(log, setup.frame, truth.stamps)
-            Tm = log.motion_pose_at(truth.stamps)
+            T, cov, ok = camera_poses_map(log, setup, truth.stamps)
+            Tm = setup.odometry.motion_pose_at(truth.stamps)
         dR = Rotation.from_matrix(np.einsum("nji,njk->nik", truth.T_map_cam[:, :3, :3], T[:, :3, :3]))
         errs[hw] = (np.sqrt(np.mean(np.sum(dR.as_rotvec() ** 2, axis=1))), cov[-1][5, 5], Tm)
     assert errs[4.0][0] < 0.5 * errs[0.0][0]  # measured 1.3 vs 4.3 mrad rms
@@ -139,13 +139,15 @@ def test_imu_gyro_fusion_reduces_the_frame_to_frame_rotation_error_on_the_sample
     """The twist's angular rate averaged with the (de-biased) gyro: the depth stage's
     two-frame rotation error drops (measured 0.56 -> 0.38 mrad median)."""
     from uavnav.io.flightlog import open_log
+    from uavnav.vision.odometry import Odometry
 
     t = sample_truth
     med = {}
     for use in (False, True):
         with open_log(SAMPLES / "flight.mcap") as log:
-            info = log.fuse_twist(2.0, use_imu_gyro=use)
-            Tm = log.motion_pose_at(t.stamps) @ log.camera.T_base_cam
+            odo = Odometry.condition(log.odometry, log.imu, tau=2.0, imu_gyro=use, heading_window=0.0)
+            info = odo.fusion
+            Tm = odo.motion_pose_at(t.stamps) @ log.camera.T_base_cam
         a = np.linalg.inv(Tm[:-2]) @ Tm[2:]
         b = np.linalg.inv(t.T_map_cam[:-2]) @ t.T_map_cam[2:]
         err = Rotation.from_matrix(np.einsum("nji,njk->nik", a[:, :3, :3], b[:, :3, :3])).magnitude()
@@ -158,11 +160,15 @@ def test_imu_gyro_fusion_reduces_the_frame_to_frame_rotation_error_on_the_sample
 
 def test_an_imu_without_orientation_still_gives_its_gyro_and_no_heading_fix():
     """REP 145: orientation_covariance[0] = -1 means no orientation; the rates are still used."""
+    import dataclasses
+
     from uavnav.io.flightlog import open_log
+    from uavnav.vision.odometry import Odometry
 
     with open_log(SAMPLES / "flight.mcap") as log:
-        log._scan()
-        log._imu[:, 1:5] = np.nan  # as read from an IMU that reports no orientation
-        assert log.correct_heading(4.0) is None
-        info = log.fuse_twist(2.0)
+        # as read from an IMU that reports no orientation
+        imu = dataclasses.replace(log.imu, q=np.full_like(log.imu.q, np.nan))
+        odo = Odometry.condition(log.odometry, imu, tau=2.0, heading_window=4.0)
+        assert odo.heading is None and odo.q_map is None
+        info = odo.fusion
     assert info["gyro_weight"] is not None and info["gyro_weight"] > 0.3

@@ -21,11 +21,15 @@ ENU up axis, radians.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 from scipy.spatial.transform import Rotation
 
-__all__ = ["heading_offset", "apply_heading_offset"]
+from uavnav.io.logseries import ImuSeries
+
+__all__ = ["heading_offset", "apply_heading_offset", "correct_heading", "HeadingCorrection"]
 
 
 def heading_offset(t_odom, q_odom, t_imu, q_imu, window: float = 4.0,
@@ -102,3 +106,60 @@ def _slerp(t, q, t_new) -> Rotation:
     from scipy.spatial.transform import Slerp
 
     return Slerp(t, Rotation.from_quat(q))(np.clip(t_new, t[0], t[-1]))
+
+
+@dataclass(frozen=True)
+class HeadingCorrection:
+    """The odometry's attitude with its heading drift removed (:func:`correct_heading`).
+
+    q_map : (N, 4) orientations base -> ENU (x, y, z, w) for the map poses;
+    cov : (N, 6, 6) float32 pose covariance with the yaw variance of the fit, or None;
+    sigma : 1-sigma heading error after the correction (rad); max_offset : largest
+    correction applied (rad); n_imu : IMU orientations used.
+    """
+
+    q_map: np.ndarray
+    cov: np.ndarray | None
+    sigma: float
+    max_offset: float
+    n_imu: int
+
+
+def correct_heading(t_odom, q_odom, cov, imu: ImuSeries, window: float = 4.0) -> HeadingCorrection | None:
+    """Remove the odometry's heading drift with the IMU's orientation.
+
+    The orientations ``q_odom`` (N, 4; base -> ENU at the stamps ``t_odom``) are rotated
+    about the ENU up axis by the slowly varying offset between their heading and the
+    AHRS's (:func:`heading_offset`, a quadratic fit over ``window`` s; outside the IMU's
+    span the nearest offset is held), and the yaw variance of the pose covariance
+    ``cov`` (N, 6, 6 or None) is set to the fit's (plus the smaller of the roll and pitch
+    variances), its yaw correlations to 0. The IMU's mounting (``imu.T_base_imu``) is
+    removed from its orientations first.
+
+    Returns None when the IMU gives fewer than 8 orientations, the odometry has fewer
+    than 3 samples, or the fit is impossible.
+    """
+    ok_q = np.all(np.isfinite(imu.q), axis=1)
+    if int(ok_q.sum()) < 8 or t_odom.size < 3:
+        return None
+    t_imu, q_imu, yaw_var = imu.t[ok_q], imu.q[ok_q], imu.yaw_var[ok_q]
+    if imu.T_base_imu is not None:
+        q_imu = (Rotation.from_quat(q_imu) * Rotation.from_matrix(imu.T_base_imu[:3, :3]).inv()).as_quat()
+    stated = float(np.sqrt(np.median(yaw_var))) if np.all(yaw_var > 0) else None
+    try:
+        off, sigma = heading_offset(t_odom, q_odom, t_imu, q_imu, window, stated)
+    except ValueError:
+        return None
+    ok = np.isfinite(off)
+    if not ok.any():
+        return None
+    # outside the IMU span, hold the nearest offset
+    off = np.interp(t_odom, t_odom[ok], off[ok])
+    q_map = apply_heading_offset(q_odom, off)
+    if cov is not None:
+        cov = cov.astype(float)
+        cov[:, 5, :] = 0.0
+        cov[:, :, 5] = 0.0
+        cov[:, 5, 5] = sigma**2 + np.minimum(cov[:, 3, 3], cov[:, 4, 4])
+        cov = cov.astype(np.float32)
+    return HeadingCorrection(q_map, cov, float(sigma), float(np.max(np.abs(off))), int(t_imu.size))

@@ -3,18 +3,22 @@
 This is the library side of ``uavnav build-riskmap`` (the CLI is a thin click layer over
 it, and the benchmarks run exactly this code path):
 
-1. :func:`prepare_vision` sets up a :class:`~uavnav.mcaplog.FlightLog` for depth: the
+1. :func:`prepare_vision` sets up a :class:`~uavnav.io.flightlog.FlightLog` for depth: the
    output map frame (:func:`map_frame_for`: the DEM's or route's CRS, z m AMSL), the
-   odometry conditioning and the frame-to-frame motion error (:func:`prepare_odometry`),
-   the flown trajectory in the map frame; it returns the notes and warnings as strings
-   (the library never prints).
+   conditioned odometry with the frame-to-frame motion error
+   (:meth:`uavnav.vision.odometry.Odometry.condition`), the flown trajectory in the map
+   frame, optionally the terrain navigator; it returns the notes and warnings as
+   strings (the library never prints).
 2. :class:`DepthPipeline` runs the per-frame loop (:meth:`DepthPipeline.frames`): each
-   image goes through the :class:`~uavnav.depth.DepthEstimator` with the fused-twist
-   frame-to-frame motion ``Frame.T_motion_cam`` and the estimated motion sigma, its pose
-   is expressed in the map frame (:func:`enu_pose_to_map`) and the resulting
-   :class:`DepthFrame` is handed to every sink (``update(stamp, depth, var, K,
-   T_map_cam, pose_cov)``, e.g. :class:`uavnav.depth_io.DepthMcapSink`,
-   :class:`uavnav.riskmap_io.RiskMapSink`) before it is yielded.
+   image goes through the :class:`~uavnav.vision.depth.DepthEstimator` with the
+   fused-twist frame-to-frame motion ``PosedFrame.T_motion_cam`` and the estimated motion
+   sigma, its pose is expressed in the map frame (:func:`enu_pose_to_map`) and the
+   resulting :class:`DepthFrame` is handed to every sink (``update(stamp, depth, var, K,
+   T_map_cam, pose_cov)``, e.g. :class:`uavnav.io.depth_mcap.DepthMcapSink`, the risk-map
+   sink) before it is yielded.
+3. :func:`write_depth` runs the loop into ``depth.mcap``, the panels PNG and the
+   caller's extra sinks, all in one :class:`~uavnav.fileio.OutputSet`: they appear
+   together or not at all.
 
 Frames and units: ENU = the odometry frame (local tangent at the geodetic origin); map
 frame = x easting, y northing in the planning CRS (m), z orthometric height (m AMSL), or
@@ -25,40 +29,25 @@ y down, z forward). Metres, seconds, radians.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from uavnav.errors import InputError
+from uavnav.errors import ConfigError, InputError
 from uavnav.geo import LocalFrame
-
-MOTION_SIGMA_FLOOR = (0.002, 1e-4)  # m, rad: stand for the slow drift of the odometry
-
-
-def parse_motion_sigma(text: str | None) -> tuple[float, float] | None:
-    """``"M,RAD"`` -> (translation m, rotation rad), both >= 0; None passes through.
-
-    Raises ``ValueError`` with a one-line message on bad input.
-    """
-    if text is None:
-        return None
-    try:
-        a, b = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"expected two numbers M,RAD, got {text!r}") from None
-    if a < 0 or b < 0:
-        raise ValueError("must be >= 0")
-    return a, b
+from uavnav.vision.odometry import Odometry
 
 
 def map_frame_for(log, dem: str | None, route_path: str | None, geoid_offset: float | None,
                   crs: str | None = None):
     """(LocalFrame or None, crs string or None, route or None) of the output map frame.
 
-    The CRS is the DEM's (``dem``), else the route's (``route_path``), else ``crs``, else
-    the log's local transverse Mercator; ``geoid_offset`` N (m, ellipsoidal = orthometric
-    + N) converts the log's ellipsoidal heights to the map's orthometric z.
+    The CRS is the DEM's planning CRS (``dem``, :class:`uavnav.io.dem.Dem`), else the
+    route's (``route_path``), else ``crs``, else the log's local transverse Mercator;
+    ``geoid_offset`` N (m, ellipsoidal = orthometric + N) converts the log's ellipsoidal
+    heights to the map's orthometric z.
     """
     route = None
     if route_path is not None:
@@ -67,17 +56,11 @@ def map_frame_for(log, dem: str | None, route_path: str | None, geoid_offset: fl
         route = read_route(route_path)
         crs = route.crs
     if dem is not None:
-        import rasterio
-
         from uavnav.geo import crs_to_string
+        from uavnav.io.dem import Dem
 
-        try:
-            with rasterio.open(dem) as ds:
-                if ds.crs is None:
-                    raise InputError(f"{dem}: DEM has no CRS")
-                crs = crs_to_string(ds.crs)
-        except rasterio.errors.RasterioIOError as exc:
-            raise InputError(f"{dem}: cannot open DEM ({exc})") from None
+        with Dem(dem) as d:
+            crs = crs_to_string(d.crs)
     frame = log.map_frame(crs, geoid_offset or 0.0)
     if frame is None and crs is not None:
         raise InputError("cannot express poses in the DEM/route CRS: the log has no odometry origin "
@@ -100,63 +83,14 @@ def enu_pose_to_map(frame: LocalFrame | None, T_enu_cam: np.ndarray) -> np.ndarr
     return T
 
 
-def prepare_odometry(log, tau: float, image_dt: float,
-                     imu_gyro: bool = True) -> tuple[tuple[float, float], str]:
-    """Condition the odometry for depth; return the frame-to-frame motion error and a note.
-
-    With a twist in the odometry (nav_msgs/Odometry): complementary filter of pose and
-    twist over ``tau`` s (:meth:`FlightLog.fuse_twist`) for the attitude, dead reckoning
-    with the twist for the frame-to-frame translation (``Frame.T_motion_cam``); the
-    relative motion error over ``image_dt`` s is the integrated twist noise (translation:
-    s_v^2 dt image_dt) plus, for the rotation, the pull towards the noisy pose
-    ((alpha s_att)^2 image_dt / dt). Without twist: the
-    positions are smoothed (Savitzky-Golay over ``tau`` s) and the attitude is used as
-    logged; the error comes from the odometry's own high-frequency noise, estimated
-    from the data. Floors (2 mm, 0.1 mrad) stand for the slow drift.
-
-    Returns
-    -------
-    (sigma_t m, sigma_r rad), note : 1-sigma frame-to-frame motion error and a one-line
-        description of the conditioning applied.
-    """
-    from scipy.signal import savgol_coeffs
-
-    f_t, f_r = MOTION_SIGMA_FLOOR
-    info = log.fuse_twist(tau, use_imu_gyro=imu_gyro) if tau > 0 else None
-    if info is not None and np.isfinite(info["lin"]) and np.isfinite(info["pos"]):
-        n = max(image_dt / info["dt"], 1.0)
-        # the depth stage uses the dead-reckoned translation (twist integral) and the fused
-        # attitude (twist integral pulled towards the pose)
-        st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt)
-        sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["att"]) ** 2 * n)
-        note = f"odometry pose fused with its twist (tau {tau:g} s)"
-        if info.get("gyro_weight") is not None:
-            note += f"; angular rate averaged with the IMU gyro (weight {info['gyro_weight']:.2f})"
-        return (max(float(st), f_t), max(float(sr), f_r)), note
-    nz = log.odometry_noise(max(tau, 1.0))
-    pos, att, rate = nz["pos"], nz["att"], nz["rate"]
-    if not np.isfinite(pos):
-        return (0.05, 0.003), "odometry used as logged (too short/irregular to assess its noise)"
-    g_att = np.sqrt(2.0)
-    g_pos = g_att
-    if tau > 0 and log.smooth_odometry(tau):
-        k = max(int(round(rate * image_dt)), 1)
-        c = savgol_coeffs(log._savgol(tau), 2)
-        pad = np.concatenate([c, np.zeros(k)])
-        g_pos = float(np.linalg.norm(pad - np.roll(pad, k)))
-        note = f"odometry positions smoothed over {tau:g} s (no twist in the log)"
-    else:
-        note = "odometry used as logged"
-    return (max(pos * g_pos, f_t), max(att * g_att, f_r)), note
-
-
 @dataclass
 class VisionSetup:
     """What :func:`prepare_vision` found and chose (see its docstring)."""
 
     frame: LocalFrame | None  # odometry ENU -> map frame; None: poses stay in ENU
     crs: str | None  # planning CRS of the map frame
-    route: object | None  # uavnav.route.Route from route_path
+    route: object | None  # uavnav.io.route.Route from route_path
+    odometry: Odometry  # the conditioned odometry (poses for the map and for depth)
     motion_sigma: tuple[float, float]  # frame-to-frame motion error used (m, rad)
     motion_sigma_auto: tuple[float, float]  # ... as estimated from the odometry
     n_images: int
@@ -164,8 +98,15 @@ class VisionSetup:
     trajectory_stamps: np.ndarray  # (M,) s
     trajectory_map: np.ndarray  # (M, 3) flown base positions in the map frame
     geoid_offset: float | None
+    dem: str | None = None  # the DEM path given
+    inputs: tuple = ()  # the files read: log, DEM, route (outputs may not overwrite them)
+    terrain: object | None = None  # uavnav.vision.terrainnav.TerrainNavigator, or None
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+
+    def frame_count(self, max_frames: int | None = None) -> int:
+        """Images the run will process (at most ``max_frames``)."""
+        return min(self.n_images, max_frames) if max_frames else self.n_images
 
     def metadata(self, log) -> dict[str, str]:
         """The ``depth.mcap`` metadata record of this run."""
@@ -181,30 +122,45 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
                    geoid_offset: float | None = None, crs: str | None = None,
                    odom_smoothing: float = 2.0,
                    motion_sigma: tuple[float, float] | None = None,
-                   heading_window: float = 4.0, imu_gyro: bool = True) -> VisionSetup:
+                   heading_window: float = 4.0, imu_gyro: bool = True,
+                   terrain_nav: bool = False) -> VisionSetup:
     """Set a flight log up for depth estimation in the map frame, as ``build-riskmap`` does.
 
     Parameters
     ----------
-    log : uavnav.mcaplog.FlightLog
-        Open log; its odometry is conditioned in place (:func:`prepare_odometry`).
+    log : uavnav.io.flightlog.FlightLog
+        Open log (read, not changed).
     dem, route_path, crs : the map frame's CRS (:func:`map_frame_for`).
     geoid_offset : float, optional
         N (m); None is taken as 0 with a warning.
     odom_smoothing : float
         Time constant tau (s) of the pose/twist complementary filter; 0 = as logged.
     motion_sigma : (m, rad), optional
-        Frame-to-frame motion error; default estimated from the odometry.
+        Frame-to-frame motion error, both >= 0; default estimated from the odometry.
     heading_window : float
-        Window (s) of the odometry heading-drift correction with the IMU's orientation
-        (:meth:`FlightLog.correct_heading`), for the map poses only; 0 = off.
+        Window (s) of the odometry heading-drift correction with the IMU's orientation,
+        for the map poses only; 0 = off.
     imu_gyro : bool
-        Average the IMU gyro into the odometry's angular rate (:meth:`FlightLog.fuse_twist`).
+        Average the IMU gyro into the odometry's angular rate.
+    terrain_nav : bool
+        With ``dem``: register each frame's depth to the DEM (``setup.terrain``,
+        :func:`uavnav.vision.terrainnav.terrain_navigator`).
 
     Returns
     -------
     VisionSetup, with ``warnings`` and ``notes`` (strings) for the caller to report.
+
+    Raises
+    ------
+    ConfigError
+        ``motion_sigma`` negative.
+    InputError
+        The log has no usable camera or odometry; the DEM or route cannot be read, or the log
+        cannot be placed in their CRS.
     """
+    if motion_sigma is not None and (len(motion_sigma) != 2 or min(motion_sigma) < 0):
+        raise ConfigError("motion_sigma", "must be two numbers (m, rad), both >= 0")
+    _ = log.camera  # a log without a usable camera is refused first, with its reason
     warnings: list[str] = []
     stamps, pos_enu = log.trajectory()
     if geoid_offset is None:
@@ -216,33 +172,37 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
                         "ENU frame")
     n_img = log.count_images()
     image_dt = (stamps[-1] - stamps[0]) / max(n_img - 1, 1) if n_img > 1 else 0.1
-    ms_auto, note = prepare_odometry(log, odom_smoothing, image_dt, imu_gyro)
-    notes = [note]
-    if heading_window > 0:
-        hd = log.correct_heading(heading_window)
-        if hd is not None:
-            notes.append(f"odometry heading drift removed with the IMU orientation (up to "
-                         f"{1e3 * hd['max_offset']:.1f} mrad; heading now +-{1e3 * hd['sigma']:.1f} mrad)")
+    odometry = Odometry.condition(log.odometry, log.imu, tau=odom_smoothing, image_dt=image_dt,
+                                  imu_gyro=imu_gyro, heading_window=heading_window)
+    terrain = None
+    if terrain_nav and dem is not None:
+        from uavnav.vision.terrainnav import terrain_navigator
+
+        terrain = terrain_navigator(dem, crs)
+        if terrain is None:
+            warnings.append(f"{dem}: DEM CRS differs from the map CRS {crs}; terrain navigation off")
     traj_map = frame.enu_to_map(pos_enu) if frame is not None else pos_enu
-    return VisionSetup(frame=frame, crs=crs, route=route, motion_sigma=motion_sigma or ms_auto,
+    ms_auto = odometry.motion_sigma
+    return VisionSetup(frame=frame, crs=crs, route=route, odometry=odometry,
+                       motion_sigma=tuple(motion_sigma) if motion_sigma else ms_auto,
                        motion_sigma_auto=ms_auto, n_images=n_img, image_dt=float(image_dt),
                        trajectory_stamps=stamps, trajectory_map=traj_map, geoid_offset=geoid_offset,
-                       notes=notes, warnings=warnings)
+                       dem=dem, inputs=tuple(p for p in (log.path, dem, route_path) if p is not None),
+                       terrain=terrain, notes=list(odometry.notes), warnings=warnings)
 
 
-def camera_poses_map(log, frame: LocalFrame | None,
-                     stamps) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-    """Camera poses in the map frame at ``stamps`` from the (conditioned) odometry.
+def camera_poses_map(log, setup: VisionSetup, stamps) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Camera poses in the map frame at ``stamps`` from the setup's conditioned odometry.
 
     The same poses :meth:`DepthPipeline.frames` hands to the sinks. Returns T_map_cam
     (N, 4, 4) (NaN outside the odometry span), pose_cov (N, 6, 6) or None, and the
     mask of valid stamps.
     """
-    T_enu_base, cov, ok = log.pose_at(stamps)
+    T_enu_base, cov, ok = setup.odometry.pose_at(stamps)
     T = np.full_like(T_enu_base, np.nan)
     T_base_cam = log.camera.T_base_cam
     for n in np.flatnonzero(ok):
-        T[n] = enu_pose_to_map(frame, T_enu_base[n] @ T_base_cam)
+        T[n] = enu_pose_to_map(setup.frame, T_enu_base[n] @ T_base_cam)
     return T, cov, ok
 
 
@@ -259,7 +219,7 @@ class DepthFrame:
     T_map_cam: np.ndarray  # (4, 4) camera optical frame -> map frame
     pose_cov: np.ndarray | None  # (6, 6) [x, y, z, roll, pitch, yaw] m^2, rad^2
     T_motion_cam: np.ndarray | None = None  # (4, 4) dead-reckoning pose the depth stage used
-    result: object = None  # the uavnav.depth.DepthResult
+    result: object = None  # the uavnav.vision.depth.DepthResult
 
 
 class DepthPipeline:
@@ -267,14 +227,15 @@ class DepthPipeline:
 
     Parameters
     ----------
-    log : uavnav.mcaplog.FlightLog
-        Open log, set up by :func:`prepare_vision`.
+    log : uavnav.io.flightlog.FlightLog
+        Open log (its images).
     setup : VisionSetup
-    terrain : uavnav.terrainnav.TerrainNavigator, optional
+        From :func:`prepare_vision` (the map frame, the conditioned odometry, the motion sigma).
+    terrain : uavnav.vision.terrainnav.TerrainNavigator, optional
         Terrain-referenced correction of the odometry's position drift: each frame's
         depth is registered to the DEM and the sinks get the corrected pose.
     **depth_params
-        Extra :class:`~uavnav.depth.DepthEstimator` parameters (e.g. ``depth_min``);
+        Extra :class:`~uavnav.vision.depth.DepthEstimator` parameters (e.g. ``depth_min``);
         ``motion_sigma`` is the setup's.
 
     Attributes
@@ -284,7 +245,7 @@ class DepthPipeline:
         Wall time spent in the sinks' ``update``.
     coverage : list of float
         Fraction of pixels with a depth estimate, per frame.
-    terrain_fixes : list of uavnav.terrainnav.TerrainFix
+    terrain_fixes : list of uavnav.vision.terrainnav.TerrainFix
         Per frame, with ``terrain``: the registration's state.
     terrain_seconds : float
         Wall time spent in the terrain registration.
@@ -308,14 +269,14 @@ class DepthPipeline:
     def frames(self, max_frames: int | None = None, sinks: Sequence = ()) -> Iterator[DepthFrame]:
         """Process the log's images in time order; each frame goes to ``sinks`` and is yielded.
 
-        Depth uses the dead-reckoned frame-to-frame motion (``Frame.T_motion_cam``, or the
-        pose when the log has none); the sinks get the map-frame pose of the conditioned
-        odometry and its covariance, corrected by ``terrain`` when given.
+        Depth uses the dead-reckoned frame-to-frame motion (``PosedFrame.T_motion_cam``);
+        the sinks get the map-frame pose of the conditioned odometry and its covariance,
+        corrected by ``terrain`` when given.
         """
         est = self.estimator
         frame = self.setup.frame
-        for fr in self.log.frames(max_frames=max_frames):
-            T_motion = fr.T_motion_cam if fr.T_motion_cam is not None else fr.T_enu_cam
+        for fr in self.setup.odometry.frames(self.log, max_frames=max_frames):
+            T_motion = fr.T_motion_cam
             res = est.update(fr.image, T_motion, fr.pose_cov)
             T_map_cam = enu_pose_to_map(frame, fr.T_enu_cam)
             pose_cov = fr.pose_cov
@@ -332,3 +293,112 @@ class DepthPipeline:
             self.coverage.append(float(np.isfinite(res.depth).mean()))
             yield DepthFrame(fr.index, fr.stamp, fr.image, res.depth, res.var, self.K, T_map_cam,
                              pose_cov, T_motion, res)
+
+
+@dataclass
+class DepthRun:
+    """What :func:`write_depth` did: frames, timings, sink summaries, files written."""
+
+    frames: int
+    seconds: float  # wall time of the loop
+    timings: dict[str, float]  # the depth estimator's wall time per stage (s, all frames)
+    sink_seconds: float
+    coverage: list[float]  # fraction of pixels with a depth estimate, per frame
+    motion_sigma: tuple[float, float]
+    terrain_fixes: list
+    terrain_seconds: float
+    depth_path: Path
+    panels_path: str | None
+    summaries: list  # close() of each extra sink, in order
+
+    def report(self) -> list[str]:
+        """The summary lines of the run (frames/s, coverage, terrain navigation, files)."""
+        n = len(self.coverage)
+        depth_s = sum(self.timings.values())
+        ms = self.motion_sigma
+        lines = [f"{n} frames in {self.seconds:.1f} s ({n / self.seconds:.1f} frames/s; depth stage "
+                 f"{n / max(depth_s, 1e-9):.1f} frames/s: "
+                 + ", ".join(f"{k} {1e3 * v / n:.1f} ms" for k, v in self.timings.items())
+                 + f"; sinks {1e3 * self.sink_seconds / n:.1f} ms)",
+                 f"pixels with a depth estimate: {100 * self.coverage[-1]:.0f}% in the last frame, "
+                 f"{100 * float(np.median(self.coverage)):.0f}% median; motion sigma {ms[0]:.3g} m, "
+                 f"{ms[1]:.2g} rad"]
+        fixes = self.terrain_fixes
+        if fixes:
+            n_up = sum(f.updated for f in fixes)
+            o, sg = fixes[-1].offset, fixes[-1].sigma
+            lines.append(f"terrain navigation: {n_up}/{len(fixes)} frames registered to the DEM; final "
+                         f"position correction E {o[0]:+.2f} N {o[1]:+.2f} U {o[2]:+.2f} m "
+                         f"(+-{sg[0]:.2f} {sg[1]:.2f} {sg[2]:.2f}); "
+                         f"{1e3 * self.terrain_seconds / len(fixes):.1f} ms/frame")
+        lines.append(f"wrote {self.depth_path}" + (f" and {self.panels_path}" if self.panels_path else ""))
+        return lines
+
+
+def write_depth(log, setup: VisionSetup, outdir, *, png=None, max_frames: int | None = None,
+                extra_sinks: Callable[[VisionSetup, Path, str | None], list] | None = None,
+                on_frame: Callable[[DepthFrame], None] | None = None, **depth_params) -> DepthRun:
+    """Run :class:`DepthPipeline` into ``outdir/depth.mcap`` and the caller's sinks, all or nothing.
+
+    Parameters
+    ----------
+    log : uavnav.io.flightlog.FlightLog
+    setup : VisionSetup
+        From :func:`prepare_vision`; its ``terrain`` navigator corrects the poses.
+    outdir : path
+        Output directory (created if needed).
+    png : path, optional
+        Panels (image | depth | sigma) of a few frames; when ``extra_sinks`` gives sinks
+        (whose figure takes ``png``) they go beside it as ``STEM_depth.png``.
+    max_frames : int, optional
+    extra_sinks : callable, optional
+        ``extra_sinks(setup, outdir, png) -> [sink, ...]``, called inside the output set:
+        sinks with ``update(stamp, depth, var, K, T_map_cam, pose_cov)`` and ``close()``
+        returning a summary, usable as context managers (e.g. the risk-map sink).
+    on_frame : callable, optional
+        Called with each :class:`DepthFrame` (progress).
+    **depth_params
+        :class:`~uavnav.vision.depth.DepthEstimator` parameters (e.g. ``depth_min``).
+
+    Every output is written inside one :class:`~uavnav.fileio.OutputSet` whose inputs are
+    the setup's: on any failure none of them appears and existing ones are left as they were.
+
+    Raises
+    ------
+    InputError
+        No image could be paired with an odometry pose; an output would overwrite an input.
+    """
+    import contextlib
+
+    from uavnav.fileio import OutputSet
+    from uavnav.io.depth_mcap import DepthMcapSink, PanelRecorder
+
+    outdir = Path(outdir)
+    pipe = DepthPipeline(log, setup, terrain=setup.terrain, **depth_params)
+    with OutputSet(inputs=setup.inputs):
+        more = extra_sinks(setup, outdir, png) if extra_sinks is not None else []
+        depth_png = png
+        if png is not None and more:  # the extra sinks' figure takes png; panels go beside it
+            depth_png = str(Path(png).with_name(Path(png).stem + "_depth.png"))
+        panels = PanelRecorder(depth_png, setup.frame_count(max_frames)) if depth_png else None
+        t0 = time.perf_counter()
+        with contextlib.ExitStack() as stack:
+            sinks = [stack.enter_context(DepthMcapSink(outdir / "depth.mcap", frame_id=log.camera.frame_id,
+                                                       metadata=setup.metadata(log)))]
+            sinks += [stack.enter_context(s) for s in more]
+            for df in pipe.frames(max_frames=max_frames, sinks=sinks):
+                if panels is not None:
+                    panels.offer(df.stamp, df.image, df.depth, df.var)
+                if on_frame is not None:
+                    on_frame(df)
+            if not pipe.coverage:
+                raise InputError(f"{log.path}: no image could be paired with an odometry pose")
+            summaries = [s.close() for s in sinks]
+        if panels is not None:
+            panels.write()
+        seconds = time.perf_counter() - t0
+    return DepthRun(frames=len(pipe.coverage), seconds=seconds, timings=dict(pipe.estimator.timings),
+                    sink_seconds=pipe.sink_seconds, coverage=pipe.coverage, motion_sigma=setup.motion_sigma,
+                    terrain_fixes=pipe.terrain_fixes, terrain_seconds=pipe.terrain_seconds,
+                    depth_path=outdir / "depth.mcap", panels_path=depth_png,
+                    summaries=summaries[1:])

@@ -266,3 +266,18 @@ class TerrainNavigator:
         cov[:, :3] = 0.0
         cov[:3, :3] = self.P + np.eye(3) * self.floor**2
         return T, cov
+
+
+def terrain_navigator(dem_path, crs: str | None) -> TerrainNavigator | None:
+    """A :class:`TerrainNavigator` on the DEM at ``dem_path`` (:func:`uavnav.io.dem.read_dem`).
+
+    None when the DEM's CRS is not the map CRS ``crs`` (None: any), since the navigator
+    works in the DEM's coordinates.
+    """
+    from uavnav.geo import as_crs
+    from uavnav.io.dem import read_dem
+
+    hf = read_dem(dem_path)
+    if crs is not None and as_crs(hf.crs) != as_crs(crs):
+        return None
+    return TerrainNavigator(hf)

@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from uavnav.errors import InputError
-from uavnav.io.flightlog import decode_image, open_log
+from uavnav.errors import ConfigError, InputError
+from uavnav.io.flightlog import open_log
+from uavnav.io.logmessages import decode_image
+from uavnav.vision.odometry import Odometry
 
 # --------------------------------------------------------------------------- synthetic flight
 
@@ -322,8 +324,9 @@ def flights(tmp_path_factory):
 
 
 def _poses(path, **kw):
+    """Stamps, camera poses (the logged odometry interpolated) and images of a log's frames."""
     with open_log(path, **kw) as log:
-        frames = list(log.frames())
+        frames = list(Odometry.as_logged(log.odometry).frames(log))
         return (np.array([f.stamp for f in frames]), np.array([f.T_enu_cam for f in frames]),
                 np.array([f.image for f in frames]), log)
 
@@ -410,11 +413,11 @@ def test_truncated_log_recovers_complete_messages(tmp_path):
         assert 0 < dmg.messages == inv.messages < n_full
         assert 0 < dmg.offset <= len(data) * 0.6
         assert f"recovered {inv.messages} complete messages" in str(dmg)
-        frames = list(log.frames())
+        frames = list(log.images())
         assert 0 < len(frames) < 12
     # every recovered message is one of the originals (same order, same stamps)
     with open_log(src) as log:
-        st_full = [f.stamp for f in log.frames()]
+        st_full = [f.stamp for f in log.images()]
     assert [f.stamp for f in frames] == st_full[: len(frames)]
 
 
@@ -446,8 +449,9 @@ def test_log_without_images_fails_clearly(tmp_path):
 
 def test_missing_topic_override(flights):
     d, _ = flights
-    with open_log(d / "ros2.mcap", image_topic="/nope") as log, pytest.raises(InputError, match="/nope"):
-        _ = log.topics
+    with pytest.raises(ConfigError, match="/nope: no such topic; the log holds: ") as exc:
+        open_log(d / "ros2.mcap", image_topic="/nope")
+    assert exc.value.field == "image_topic"
 
 
 def test_extrinsic_override_and_missing_tf(tmp_path, flights):
@@ -457,11 +461,13 @@ def test_extrinsic_override_and_missing_tf(tmp_path, flights):
     text = ",".join(str(v) for v in [*T[:3, 3], *q])
     st, Tc, _, _ = _poses(d / "ros2.mcap", camera_extrinsic=text)
     np.testing.assert_allclose(Tc[:, :3, 3], np.array(truth["T_enu_cam"])[:, :3, 3], atol=5e-3)
-    with pytest.raises(InputError, match="not a tf type"):
+    with pytest.raises(ConfigError, match="not a tf type") as exc:
         _poses(d / "ros2.mcap", tf_topic="/odom/origin")
+    assert exc.value.field == "tf_topic"
     write_flight(tmp_path / "notf.mcap", n_frames=2, with_tf=False)
-    with pytest.raises(InputError, match="no transform from base_link to camera_optical.*camera-extrinsic"):
+    with pytest.raises(ConfigError, match="no transform from base_link to camera_optical") as exc:
         _poses(tmp_path / "notf.mcap")
+    assert exc.value.field == "camera_extrinsic"
 
 
 def test_intrinsics_override_with_distortion_undistorts(flights):
@@ -474,6 +480,22 @@ def test_intrinsics_override_with_distortion_undistorts(flights):
     ref = cv2.undistort(raw[0], K, log.camera.dist)
     assert np.mean(np.abs(imgs[0].astype(float) - ref)) < 1.0
     assert np.mean(np.abs(imgs[0].astype(float) - raw[0])) > 3.0
+
+
+def test_raw_series_are_read_once_and_read_only(flights):
+    """The reader only reads: its series are set when the log is opened and cannot be changed."""
+    d, _ = flights
+    with open_log(d / "ros2.mcap") as log:
+        od = log.odometry
+        assert od.t.size > 50 and od.p.shape == (od.t.size, 3) and od.q.shape == (od.t.size, 4)
+        assert od.child_frame_id == "base_link" and od.cov is not None and od.twist is None
+        for a in (od.t, od.p, od.q, od.cov, log.fixes, log.imu.t):
+            assert not a.flags.writeable
+        with pytest.raises(ValueError):
+            od.p[0, 0] = 1.0
+        assert log.imu.size == 0 and log.fixes.shape[1] == 4
+        images = list(log.images(max_frames=3))
+        assert [f.index for f in images] == [0, 1, 2] and images[0].frame_id == "camera_optical"
 
 
 def test_trajectory_and_fix_anchoring(tmp_path, flights):
@@ -524,8 +546,8 @@ def test_directory_and_missing_file(tmp_path):
         open_log(tmp_path / "empty")
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
-    with open_log(junk) as log, pytest.raises(InputError, match="not an MCAP file"):
-        log.inventory()
+    with pytest.raises(InputError, match="not an MCAP file"):
+        open_log(junk)
     shutil.rmtree(tmp_path / "empty")
     assert Path(tmp_path).exists()
 
