@@ -166,8 +166,7 @@ def bench_speed(name, flight_dir, max_frames=40):
     log, pipe, _ms = open_pipeline(flight_dir / "flight.mcap")
     cam = log.camera
     # decoded beforehand so that only the depth stage is timed; same estimator as the CLI's
-    frames = [(f.image, f.T_motion_cam if f.T_motion_cam is not None else f.T_enu_cam)
-              for f in log.frames(max_frames=max_frames)]
+    frames = [(f.image, f.T_motion_cam) for f in pipe.setup.odometry.frames(log, max_frames=max_frames)]
     est = pipe.estimator
     t0, c0 = time.perf_counter(), time.process_time()
     for img, T in frames:

@@ -21,12 +21,7 @@ from uavnav.vision.odometry import Odometry
 
 # --------------------------------------------------------------------------- synthetic flight
 
-ODOM_MSGDEF = """std_msgs/Header header
-string child_frame_id
-geometry_msgs/PoseWithCovariance pose
-geometry_msgs/TwistWithCovariance twist
-================================================================================
-MSG: std_msgs/Header
+_HEADER_DEPS = """MSG: std_msgs/Header
 builtin_interfaces/Time stamp
 string frame_id
 ================================================================================
@@ -34,7 +29,14 @@ MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
 ================================================================================
-MSG: geometry_msgs/PoseWithCovariance
+"""
+
+ODOM_MSGDEF = """std_msgs/Header header
+string child_frame_id
+geometry_msgs/PoseWithCovariance pose
+geometry_msgs/TwistWithCovariance twist
+================================================================================
+""" + _HEADER_DEPS + """MSG: geometry_msgs/PoseWithCovariance
 Pose pose
 float64[36] covariance
 ================================================================================
@@ -70,15 +72,7 @@ float64 z
 GEOPOINT_MSGDEF = """std_msgs/Header header
 geographic_msgs/GeoPoint position
 ================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geographic_msgs/GeoPoint
+""" + _HEADER_DEPS + """MSG: geographic_msgs/GeoPoint
 float64 latitude
 float64 longitude
 float64 altitude
