@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from uavnav.cli.main import cli
 
 from uavnav.io.dem import read_dem
-from uavnav.sim.logwriter import ros2_msgdef
+from uavnav.io.ros2msgs import msgdef
 from uavnav.sim.truth import Truth
 
 START = "-122.2808,37.3215"
@@ -71,7 +71,7 @@ def test_log_topics_schemas_counts_rates(sim):
     assert all(s.encoding == "ros2msg" for s in topics.values())
     assert all(c.message_encoding == "cdr" for c in summary.channels.values())
     for t, s in topics.items():
-        assert s.data.decode() == ros2_msgdef(EXPECTED[t])
+        assert s.data.decode() == msgdef(EXPECTED[t])
     n = len(truth)
     dur = truth.stamps[-1] - truth.stamps[0]
     assert len(msgs["/camera/image_raw"]) == len(msgs["/camera/camera_info"]) == n

@@ -26,78 +26,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from uavnav.fileio import AtomicSink, atomic_path
+from uavnav.io.ros2msgs import camera_info, msgdef
 
-_SEP = "=" * 80 + "\n"
-_HEADER = """builtin_interfaces/Time stamp
-string frame_id
-"""
-_TIME = """int32 sec
-uint32 nanosec
-"""
-_DEPS_HEADER = f"{_SEP}MSG: std_msgs/Header\n{_HEADER}{_SEP}MSG: builtin_interfaces/Time\n{_TIME}"
-
-IMAGE_MSGDEF = """std_msgs/Header header
-uint32 height
-uint32 width
-string encoding
-uint8 is_bigendian
-uint32 step
-uint8[] data
-""" + _DEPS_HEADER
-
-CAMERA_INFO_MSGDEF = """std_msgs/Header header
-uint32 height
-uint32 width
-string distortion_model
-float64[] d
-float64[9] k
-float64[9] r
-float64[12] p
-uint32 binning_x
-uint32 binning_y
-sensor_msgs/RegionOfInterest roi
-""" + _DEPS_HEADER + f"""{_SEP}MSG: sensor_msgs/RegionOfInterest
-uint32 x_offset
-uint32 y_offset
-uint32 height
-uint32 width
-bool do_rectify
-"""
-
-_POSE_DEPS = f"""{_SEP}MSG: geometry_msgs/Pose
-Point position
-Quaternion orientation
-{_SEP}MSG: geometry_msgs/Point
-float64 x
-float64 y
-float64 z
-{_SEP}MSG: geometry_msgs/Quaternion
-float64 x 0
-float64 y 0
-float64 z 0
-float64 w 1
-"""
-
-POSE_STAMPED_MSGDEF = "std_msgs/Header header\ngeometry_msgs/Pose pose\n" + _DEPS_HEADER + _POSE_DEPS
-
-TF_MSGDEF = f"""geometry_msgs/TransformStamped[] transforms
-{_SEP}MSG: geometry_msgs/TransformStamped
-std_msgs/Header header
-string child_frame_id
-Transform transform
-{_SEP}MSG: geometry_msgs/Transform
-Vector3 translation
-Quaternion rotation
-{_SEP}MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z
-{_SEP}MSG: geometry_msgs/Quaternion
-float64 x 0
-float64 y 0
-float64 z 0
-float64 w 1
-""" + _DEPS_HEADER
+# depth.mcap's schema texts (main bodies package-qualified, see uavnav.io.ros2msgs)
+IMAGE_MSGDEF = msgdef("sensor_msgs/msg/Image", qualified=True)
+CAMERA_INFO_MSGDEF = msgdef("sensor_msgs/msg/CameraInfo", qualified=True)
+POSE_STAMPED_MSGDEF = msgdef("geometry_msgs/msg/PoseStamped", qualified=True)
+TF_MSGDEF = msgdef("tf2_msgs/msg/TFMessage", qualified=True, order=(
+    "geometry_msgs/TransformStamped", "geometry_msgs/Transform", "geometry_msgs/Vector3",
+    "geometry_msgs/Quaternion", "std_msgs/Header", "builtin_interfaces/Time"))
 
 
 def _stamp(t: float) -> dict:
@@ -152,18 +89,10 @@ class DepthMcapSink(AtomicSink):
         depth = np.asarray(depth, np.float32)
         std = np.sqrt(np.asarray(var, np.float32))
         h, w = depth.shape
-        K = np.asarray(K, float)
-        P = np.zeros((3, 4))
-        P[:, :3] = K
         w_ = self._w
         w_.write_message("/depth/image", self._schemas["image"], self._image(header, depth), ns, ns)
         w_.write_message("/depth/std", self._schemas["image"], self._image(header, std), ns, ns)
-        w_.write_message("/depth/camera_info", self._schemas["info"], {
-            "header": header, "height": h, "width": w, "distortion_model": "plumb_bob",
-            "d": [0.0] * 5, "k": K.ravel().tolist(), "r": np.eye(3).ravel().tolist(),
-            "p": P.ravel().tolist(), "binning_x": 0, "binning_y": 0,
-            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}},
-            ns, ns)
+        w_.write_message("/depth/camera_info", self._schemas["info"], camera_info(header, w, h, K), ns, ns)
         T = np.asarray(T_map_cam, float)
         q = Rotation.from_matrix(T[:3, :3]).as_quat()
         qd = {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}

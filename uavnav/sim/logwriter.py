@@ -15,10 +15,9 @@ topic                       type                                   rate
 /tf_static                  tf2_msgs/msg/TFMessage                 once
 ==========================  ====================================  =======
 
-The message definitions below are the ROS 2 (Humble/Jazzy) ones with their
-dependencies, concatenated in the ``ros2msg`` format rosbag2 writes (sections
-separated by a line of ``=`` and headed ``MSG: pkg/Name``), so Foxglove and
-``mcap_ros2.decoder`` decode them. Chunks are zstd-compressed, with a summary.
+The message definitions are the ROS 2 (Humble/Jazzy) ones with their dependencies
+(:func:`uavnav.io.ros2msgs.msgdef`), so Foxglove and ``mcap_ros2.decoder`` decode them.
+Chunks are zstd-compressed, with a summary.
 """
 
 from __future__ import annotations
@@ -33,105 +32,9 @@ from scipy.spatial.transform import Rotation
 from uavnav.errors import InputError
 from uavnav.fileio import atomic_path
 from uavnav.geo import LocalFrame
+from uavnav.io.ros2msgs import camera_info, msgdef
 from uavnav.sim.camera import PinholeCamera
 from uavnav.sim.flight import SensorData
-
-SEP = "=" * 80
-
-_TIME = "int32 sec\nuint32 nanosec\n"
-_HEADER = "builtin_interfaces/Time stamp\nstring frame_id\n"
-_POINT = "float64 x\nfloat64 y\nfloat64 z\n"
-_VECTOR3 = "float64 x\nfloat64 y\nfloat64 z\n"
-_QUAT = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"
-_POSE = "Point position\nQuaternion orientation\n"
-_TWIST = "Vector3  linear\nVector3  angular\n"
-_POSE_COV = "Pose pose\nfloat64[36] covariance\n"
-_TWIST_COV = "Twist twist\nfloat64[36] covariance\n"
-_TRANSFORM = "Vector3 translation\nQuaternion rotation\n"
-_TRANSFORM_STAMPED = "std_msgs/Header header\nstring child_frame_id\nTransform transform\n"
-_ROI = "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n"
-_NAVSAT_STATUS = (  # the Humble definition (Jazzy adds STATUS_UNKNOWN and defaults; same wire format)
-    "int8 STATUS_NO_FIX =  -1\nint8 STATUS_FIX =      0\nint8 STATUS_SBAS_FIX = 1\n"
-    "int8 STATUS_GBAS_FIX = 2\nint8 status\n"
-    "uint16 SERVICE_GPS =     1\nuint16 SERVICE_GLONASS = 2\n"
-    "uint16 SERVICE_COMPASS = 4\nuint16 SERVICE_GALILEO = 8\nuint16 service\n"
-)
-_GEOPOINT = "float64 latitude\nfloat64 longitude\nfloat64 altitude\n"
-
-_DEPS = {
-    "builtin_interfaces/Time": _TIME,
-    "std_msgs/Header": _HEADER,
-    "geometry_msgs/Point": _POINT,
-    "geometry_msgs/Vector3": _VECTOR3,
-    "geometry_msgs/Quaternion": _QUAT,
-    "geometry_msgs/Pose": _POSE,
-    "geometry_msgs/Twist": _TWIST,
-    "geometry_msgs/PoseWithCovariance": _POSE_COV,
-    "geometry_msgs/TwistWithCovariance": _TWIST_COV,
-    "geometry_msgs/Transform": _TRANSFORM,
-    "geometry_msgs/TransformStamped": _TRANSFORM_STAMPED,
-    "sensor_msgs/RegionOfInterest": _ROI,
-    "sensor_msgs/NavSatStatus": _NAVSAT_STATUS,
-    "geographic_msgs/GeoPoint": _GEOPOINT,
-}
-
-ROS2_TYPES = {
-    "sensor_msgs/msg/Image": (
-        "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
-        "uint8 is_bigendian\nuint32 step\nuint8[] data\n",
-        ["std_msgs/Header", "builtin_interfaces/Time"],
-    ),
-    "sensor_msgs/msg/CompressedImage": (
-        "std_msgs/Header header\nstring format\nuint8[] data\n",
-        ["std_msgs/Header", "builtin_interfaces/Time"],
-    ),
-    "sensor_msgs/msg/CameraInfo": (
-        "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\n"
-        "float64[] d\nfloat64[9]  k\nfloat64[9]  r\nfloat64[12] p\nuint32 binning_x\n"
-        "uint32 binning_y\nRegionOfInterest roi\n",
-        ["std_msgs/Header", "builtin_interfaces/Time", "sensor_msgs/RegionOfInterest"],
-    ),
-    "sensor_msgs/msg/NavSatFix": (
-        "uint8 COVARIANCE_TYPE_UNKNOWN = 0\nuint8 COVARIANCE_TYPE_APPROXIMATED = 1\n"
-        "uint8 COVARIANCE_TYPE_DIAGONAL_KNOWN = 2\nuint8 COVARIANCE_TYPE_KNOWN = 3\n"
-        "std_msgs/Header header\nNavSatStatus status\nfloat64 latitude\nfloat64 longitude\n"
-        "float64 altitude\nfloat64[9] position_covariance\nuint8 position_covariance_type\n",
-        ["std_msgs/Header", "builtin_interfaces/Time", "sensor_msgs/NavSatStatus"],
-    ),
-    "sensor_msgs/msg/Imu": (
-        "std_msgs/Header header\ngeometry_msgs/Quaternion orientation\n"
-        "float64[9] orientation_covariance\ngeometry_msgs/Vector3 angular_velocity\n"
-        "float64[9] angular_velocity_covariance\ngeometry_msgs/Vector3 linear_acceleration\n"
-        "float64[9] linear_acceleration_covariance\n",
-        ["std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/Quaternion", "geometry_msgs/Vector3"],
-    ),
-    "nav_msgs/msg/Odometry": (
-        "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
-        "geometry_msgs/TwistWithCovariance twist\n",
-        ["std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/PoseWithCovariance",
-         "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion",
-         "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist", "geometry_msgs/Vector3"],
-    ),
-    "geographic_msgs/msg/GeoPointStamped": (
-        "std_msgs/Header header\ngeographic_msgs/GeoPoint position\n",
-        ["std_msgs/Header", "builtin_interfaces/Time", "geographic_msgs/GeoPoint"],
-    ),
-    "tf2_msgs/msg/TFMessage": (
-        "geometry_msgs/TransformStamped[] transforms\n",
-        ["geometry_msgs/TransformStamped", "std_msgs/Header", "builtin_interfaces/Time",
-         "geometry_msgs/Transform", "geometry_msgs/Vector3", "geometry_msgs/Quaternion"],
-    ),
-}
-
-
-def ros2_msgdef(datatype: str) -> str:
-    """Concatenated ``ros2msg`` definition of ``datatype`` with its dependencies."""
-    main, deps = ROS2_TYPES[datatype]
-    parts = [main.rstrip("\n")]
-    for d in deps:
-        parts.append(f"{SEP}\nMSG: {d}\n{_DEPS[d].rstrip(chr(10))}")
-    return "\n".join(parts) + "\n"
-
 
 TOPIC_IMAGE = "/camera/image_raw"
 TOPIC_IMAGE_COMPRESSED = "/camera/image_raw/compressed"
@@ -239,16 +142,8 @@ def _ros2_message(inp: LogInputs, kind: str, k, ns: int, compressed: str | None)
                                          "encoding": "mono8", "is_bigendian": 0, "step": cam.width,
                                          "data": img.tobytes()}
     if kind == "info":
-        K = cam.K
-        P = np.hstack([K, np.zeros((3, 1))])
-        return "sensor_msgs/msg/CameraInfo", {
-            "header": {"stamp": _stamp(ns), "frame_id": FRAME_CAMERA},
-            "height": cam.height, "width": cam.width, "distortion_model": "plumb_bob",
-            "d": [0.0] * 5, "k": [float(x) for x in K.ravel()],
-            "r": [float(x) for x in np.eye(3).ravel()], "p": [float(x) for x in P.ravel()],
-            "binning_x": 0, "binning_y": 0,
-            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
-        }
+        return "sensor_msgs/msg/CameraInfo", camera_info({"stamp": _stamp(ns), "frame_id": FRAME_CAMERA},
+                                                         cam.width, cam.height, cam.K)
     if kind == "fix":
         return "sensor_msgs/msg/NavSatFix", {
             "header": {"stamp": _stamp(ns), "frame_id": FRAME_BASE},
@@ -302,7 +197,7 @@ def write_ros2_log(path, inp: LogInputs, compressed: str | None = None, metadata
         for ns, _, topic, kind, k in _events(inp, compressed):
             dtype, msg = _ros2_message(inp, kind, k, ns, compressed)
             if dtype not in schemas:
-                schemas[dtype] = w.register_msgdef(dtype, ros2_msgdef(dtype))
+                schemas[dtype] = w.register_msgdef(dtype, msgdef(dtype))
             w.write_message(topic, schemas[dtype], msg, log_time=ns, publish_time=ns)
         if metadata:
             w.add_metadata("uavnav.simulate", {k: str(v) for k, v in metadata.items()})
