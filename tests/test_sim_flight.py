@@ -50,8 +50,8 @@ def test_dem_roundtrip_nodata_and_errors(tmp_path):
     with rasterio.open(tmp_path / "geo.tif", "w", driver="GTiff", width=4, height=4, count=1, dtype="float32",
                        crs="EPSG:4326", transform=Affine(0.001, 0, -122.3, 0, -0.001, 37.3)) as dst:
         dst.write(np.zeros((1, 4, 4), np.float32))
-    with pytest.raises(InputError, match="not projected"):
-        read_dem(tmp_path / "geo.tif")
+    geo = read_dem(tmp_path / "geo.tif")  # geographic: read in the UTM zone of its centre, as Dem plans it
+    assert geo.crs == "EPSG:32610" and min(geo.z.shape) >= 2 and np.all(geo.z == 0.0)
     with pytest.raises(InputError):
         read_dem(tmp_path / "missing.tif")
 

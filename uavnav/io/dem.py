@@ -1,9 +1,15 @@
-"""Reading digital elevation models (DEMs) for the strategic planner.
+"""Digital elevation models (DEMs): the one reader every stage and the simulator use.
 
 A :class:`Dem` is an open raster seen in its *planning CRS*: the raster's own CRS when it
 is projected and north-up, otherwise a projected CRS chosen for it (the UTM zone of the
 raster's centre for geographic rasters, e.g. SRTM in EPSG:4326) through a GDAL
-``WarpedVRT``, so nothing is resampled into memory until a window is read.
+``WarpedVRT``, so nothing is resampled into memory until a window is read. Built on it:
+
+* :meth:`Dem.read` / :meth:`Dem.read_decimated`: windows for the strategic planner;
+* :func:`read_dem`: the whole DEM in memory as a :class:`Heightfield` (the simulator's
+  world, terrain registration), written back by :func:`write_dem`;
+* :func:`dem_on_grid` / :meth:`Dem.on_grid`: the DEM resampled onto another grid (the
+  terrain under each risk-map column).
 
 Conventions
 -----------
@@ -30,11 +36,12 @@ from rasterio.crs import CRS
 from rasterio.enums import MaskFlags, Resampling
 from rasterio.errors import CRSError, RasterioError
 from rasterio.vrt import WarpedVRT
+from rasterio.warp import reproject
 from rasterio.warp import transform as rio_transform
 from rasterio.windows import Window
 from scipy import ndimage
 
-from uavnav.errors import InputError
+from uavnav.errors import ConfigError, InputError
 from uavnav.fileio import atomic_path
 from uavnav.geo import as_crs, crs_to_string
 
@@ -49,10 +56,13 @@ _Z_UNITS = {
 
 
 def z_unit_factor(name: str) -> float:
-    """Metres per vertical unit for ``name`` (``m``, ``ft``, ``us-ft`` and spellings)."""
+    """Metres per vertical unit for ``name`` (``m``, ``ft``, ``us-ft`` and spellings).
+
+    Raises :class:`~uavnav.errors.ConfigError` (field ``z_units``) for an unknown unit.
+    """
     key = name.strip().lower()
     if key not in _Z_UNITS:
-        raise InputError(f"unknown vertical unit {name!r} (use m, ft or us-ft)")
+        raise ConfigError("z_units", f"unknown vertical unit {name!r} (use m, ft or us-ft)")
     return _Z_UNITS[key]
 
 
@@ -114,7 +124,11 @@ class Dem:
     Raises
     ------
     InputError
-        Unreadable file, missing band, no usable CRS, unknown units.
+        Unreadable file or no georeferencing (naming the path).
+    ConfigError
+        A setting the raster does not allow (its ``field``: ``band`` missing,
+        ``assume_crs`` needed or not a CRS, ``z_units`` unknown or needed because the
+        band's unit is not a length, ``planning_crs`` not a projected CRS in metres).
     """
 
     def __init__(self, path, band: int = 1, assume_crs: str | None = None, z_units: str = "auto",
@@ -135,17 +149,18 @@ class Dem:
     def _setup(self, band, assume_crs, z_units, planning_crs) -> None:
         src = self._src
         if not 1 <= band <= src.count:
-            raise InputError(f"{self.path} has {src.count} band(s); --band {band} does not exist")
+            raise ConfigError("band", f"{self.path} has {src.count} band(s); band {band} does not exist")
         self.band = band
         src_crs = src.crs
         if assume_crs is not None:
             try:
                 src_crs = CRS.from_user_input(assume_crs)
             except CRSError as exc:
-                raise InputError(f"--assume-crs {assume_crs!r} is not a CRS: {exc}") from None
+                raise ConfigError("assume_crs", f"{assume_crs!r} is not a CRS: {exc}") from None
         if not _usable_crs(src_crs):
             what = "no CRS" if src.crs is None else f"an unusable CRS ({src.crs.to_wkt()[:60]}...)"
-            raise InputError(f"{self.path} has {what}; pass --assume-crs EPSG:n if you know it")
+            raise ConfigError("assume_crs", f"{self.path} has {what}; give its CRS (e.g. EPSG:32610) "
+                                            "if you know it")
         if src.transform.is_identity:
             raise InputError(f"{self.path} has no georeferencing (identity geotransform)")
         # Vertical units.
@@ -155,8 +170,9 @@ class Dem:
                 unit = "m"
             try:
                 scale = z_unit_factor(unit)
-            except InputError:
-                raise InputError(f"{self.path}: band unit {unit!r} is not a length; pass --z-units") from None
+            except ConfigError:
+                raise ConfigError("z_units", f"{self.path}: band unit {unit!r} is not a length; give the "
+                                             "vertical unit (m, ft or us-ft)") from None
         else:
             unit = z_units
             scale = z_unit_factor(z_units)
@@ -168,9 +184,9 @@ class Dem:
             try:
                 crs = CRS.from_user_input(planning_crs)
             except CRSError as exc:
-                raise InputError(f"--planning-crs {planning_crs!r} is not a CRS: {exc}") from None
+                raise ConfigError("planning_crs", f"{planning_crs!r} is not a CRS: {exc}") from None
             if not crs.is_projected or _metres_per_unit(crs) != 1.0:
-                raise InputError(f"--planning-crs must be a projected CRS in metres, got {planning_crs}")
+                raise ConfigError("planning_crs", f"must be a projected CRS in metres, got {planning_crs}")
         elif src_crs.is_geographic or _metres_per_unit(src_crs) != 1.0:
             # geographic, or projected in feet etc.: plan in the UTM zone (metre cells)
             b = src.bounds
@@ -243,6 +259,28 @@ class Dem:
         a = self._ds.read(self.band, out_shape=shape, masked=True, resampling=Resampling.average)
         return self._to_metres(a), f
 
+    def on_grid(self, crs, transform, shape: tuple[int, int], resampling: str = "average") -> np.ndarray:
+        """Heights (metres, float32, NaN = no data or outside the raster) on another grid.
+
+        The source raster itself (not its planning-CRS view) is resampled once onto the
+        grid of CRS ``crs``, geotransform ``transform`` and ``shape`` (ny, nx) with the
+        GDAL warper's ``resampling`` (a :class:`~rasterio.enums.Resampling` name:
+        ``average`` = the mean of the raster over each cell); nodata is ignored.
+        """
+        try:
+            method = Resampling[resampling]
+        except KeyError:
+            raise ConfigError("resampling", f"unknown resampling {resampling!r} (e.g. average, "
+                                            "bilinear, nearest)") from None
+        out = np.full(tuple(shape), np.nan, np.float32)
+        try:
+            reproject(source=rasterio.band(self._src, self.band), destination=out,
+                      src_crs=self.src_crs, src_nodata=self._src.nodatavals[self.band - 1],
+                      dst_transform=transform, dst_crs=as_crs(crs), dst_nodata=np.nan, resampling=method)
+        except (RasterioError, CPLE_BaseError) as exc:
+            raise InputError(f"cannot read DEM {self.path}: {str(exc).splitlines()[0]}") from None
+        return self._to_metres(np.ma.MaskedArray(out, mask=False))
+
     def _to_metres(self, a: np.ma.MaskedArray) -> np.ndarray:
         z = np.ma.filled(a.astype(np.float32, copy=False), np.nan)
         if self._z_scale != 1.0 or self._z_offset != 0.0:
@@ -272,7 +310,7 @@ class Dem:
             try:
                 src = CRS.from_user_input(coords_crs)
             except CRSError as exc:
-                raise InputError(f"--coords-crs {coords_crs!r} is not a CRS: {exc}") from None
+                raise ConfigError("coords_crs", f"{coords_crs!r} is not a CRS: {exc}") from None
         if src == self.crs:
             return x, y
         try:
@@ -283,12 +321,12 @@ class Dem:
         xs, ys = np.asarray(xs, float), np.asarray(ys, float)
         if not np.all(np.isfinite(xs) & np.isfinite(ys)):
             raise InputError(f"points {list(zip(x, y, strict=True))} ({coords_crs}) have no position in the "
-                             "planning CRS (check the LON,LAT order and --coords-crs)")
+                             "planning CRS (check the LON,LAT order and coords_crs)")
         return xs, ys
 
 
 # ---------------------------------------------------------------------------------------
-# A whole DEM in memory (the simulator's world, terrain navigation)
+# A whole DEM in memory (the simulator's world, terrain navigation); a DEM on a grid
 # ---------------------------------------------------------------------------------------
 
 DEM_NODATA = -9999.0
@@ -387,39 +425,71 @@ def write_dem(path, hf: Heightfield, nodata: float = DEM_NODATA, tags: dict | No
         dst.update_tags(1, units="m")
 
 
-def read_dem(path) -> Heightfield:
-    """Read a DEM GeoTIFF (any GDAL raster) in a projected CRS with metre units.
+def read_dem(path, band: int = 1, assume_crs: str | None = None, z_units: str = "auto",
+             planning_crs: str | None = None) -> Heightfield:
+    """Read a whole DEM into memory, in its planning CRS (through :class:`Dem`).
 
-    Nodata cells are filled from the nearest valid cell (and flagged in ``valid``).
+    Band, vertical units (scale/offset metadata applied), nodata and masks, and the CRS
+    are handled as by :class:`Dem` (same parameters). A raster that is not projected in
+    metres and north-up (geographic, e.g. SRTM in EPSG:4326; projected in feet; rotated)
+    is warped (bilinear) into its planning CRS, the UTM zone of its centre unless
+    ``planning_crs`` is given. Nodata cells, and cells outside the raster after a warp,
+    are filled from the nearest valid cell and flagged in ``valid``.
+
+    Returns
+    -------
+    Heightfield
+        ``z`` (ny, nx) float32 m, ``crs`` the planning CRS.
 
     Raises
     ------
     InputError
-        Unreadable file, no CRS, a geographic CRS (reproject first, e.g.
-        ``gdalwarp -t_srs EPSG:32610``), a rotated grid, or no valid cell.
+        Unreadable file, no georeferencing, no valid cell, fewer than 2x2 cells.
+    ConfigError
+        As :class:`Dem` (e.g. ``assume_crs`` for a raster without a CRS).
     """
-    try:
-        with rasterio.open(path) as src:
-            if src.crs is None:
-                raise InputError(f"{path}: the DEM has no CRS")
-            if not src.crs.is_projected:
-                raise InputError(f"{path}: the DEM's CRS is not projected ({crs_to_string(src.crs)}); "
-                                 "reproject it to a metric CRS first, e.g. gdalwarp -t_srs EPSG:32610")
-            t = src.transform
-            if t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0:
-                raise InputError(f"{path}: only north-up, unrotated DEM grids are supported")
-            z = src.read(1, masked=True).astype(np.float64)
-            crs = crs_to_string(src.crs)
-    except rasterio.errors.RasterioIOError as exc:
-        raise InputError(f"cannot read DEM {path}: {exc}") from exc
-    valid = ~np.ma.getmaskarray(z) & np.isfinite(z.filled(np.nan))
+    with Dem(path, band=band, assume_crs=assume_crs, z_units=z_units, planning_crs=planning_crs) as dem:
+        z = dem.read(0, dem.height, 0, dem.width)
+        t = dem.transform
+        crs = crs_to_string(dem.crs)
+    valid = np.isfinite(z)
     if not valid.any():
         raise InputError(f"{path}: the DEM has no valid cell")
     if min(z.shape) < 2:
         raise InputError(f"{path}: the DEM must be at least 2x2 cells")
-    zf = z.filled(np.nan)
     if not valid.all():
         idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
-        zf = zf[tuple(idx)]
-    return Heightfield(z=zf.astype(np.float32), west=t.c, north=t.f, dx=t.a, dy=-t.e, crs=crs,
+        z = z[tuple(idx)]
+    return Heightfield(z=z, west=t.c, north=t.f, dx=t.a, dy=-t.e, crs=crs,
                        valid=valid if not valid.all() else None)
+
+
+def dem_on_grid(dem_path, crs, transform, shape: tuple[int, int], resampling: str = "average", *,
+                band: int = 1, assume_crs: str | None = None, z_units: str = "auto") -> np.ndarray:
+    """Terrain heights of a DEM on another grid (e.g. the risk map's columns).
+
+    Opens the DEM as a :class:`Dem` (same ``band``, ``assume_crs``, ``z_units``) and
+    resamples it onto the grid with :meth:`Dem.on_grid`.
+
+    Parameters
+    ----------
+    dem_path : str or PathLike
+        The DEM.
+    crs : str or CRS
+        The grid's CRS.
+    transform : affine.Affine
+        The grid's geotransform (cell corners, CRS units).
+    shape : (ny, nx)
+        The grid's size, cells.
+    resampling : str
+        A :class:`rasterio.enums.Resampling` name; ``average`` gives each cell the mean of
+        the DEM over it.
+
+    Returns
+    -------
+    ndarray, shape (ny, nx), float32
+        Heights (m of the DEM's vertical datum); NaN where the DEM has no data or does
+        not reach.
+    """
+    with Dem(dem_path, band=band, assume_crs=assume_crs, z_units=z_units) as dem:
+        return dem.on_grid(crs, transform, shape, resampling)
