@@ -40,7 +40,7 @@ def simulate(name: str, *extra: str) -> Path:
     return out
 
 
-DEPTH_PARAMS: dict = {}  # --depth-param overrides of uavnav.depth.DEFAULTS
+DEPTH_PARAMS: dict = {}  # --depth-param overrides of uavnav.vision.depth_filter.DEFAULTS
 
 
 def open_pipeline(log_path, smoothing: float = 2.0):
@@ -208,7 +208,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter flights")
     ap.add_argument("--depth-param", action="append", default=[], metavar="KEY=VALUE",
-                    help="a uavnav.depth.DEFAULTS override, e.g. warp_interpolation=cubic (repeatable)")
+                    help="a uavnav.vision.depth_filter.DEFAULTS override, e.g. "
+                         "warp_interpolation=cubic (repeatable)")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from bench_riskmap import depth_param

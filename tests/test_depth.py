@@ -7,16 +7,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from uavnav.vision.depth import (
-    DepthEstimator,
+from uavnav.vision.depth_filter import DepthEstimator, kalman_update, predict_inverse_depth
+from uavnav.vision.direct import shiftable_windows
+from uavnav.vision.motion import (
     direct_inverse_depth,
     edge_variance,
-    kalman_update,
     motion_field,
     motion_field_matrices,
     pose_variance,
-    predict_inverse_depth,
-    shiftable_windows,
 )
 from uavnav.vision.pyramid import build_pyramid, scale_intrinsics
 
@@ -305,22 +303,22 @@ def test_reference_lag_doubles_the_baseline_of_each_measurement():
 
 
 def test_compiled_predict_matches_its_numpy_twin():
-    """The numba splat + resample (_predict) against the vectorised numpy version."""
+    """The numba splat + resample (Predictor) against the vectorised numpy version."""
     Z0 = 30.0
     imgs, poses, K = _plane_images(Z0, (0.3, 0.1, 0.6), n=3, noise=1.0)
     est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1)
     for img, T in zip(imgs[:2], poses[:2], strict=True):
         est.update(img, T)
     rng = np.random.default_rng(5)
-    rho, p, a, b = est._state
+    rho, p, a, b = est.state
     # a depth step and holes, so the z-buffer, the hole fill and the 5 % test all act
     rho = rho.copy()
     rho[:, : rho.shape[1] // 3] *= 2.5
     rho[rng.random(rho.shape) < 0.02] = np.nan
-    est._state = (rho, p, a, b)
+    state = (rho, p, a, b)
     T_p = np.linalg.inv(poses[2]) @ poses[1]
-    new = est._predict(T_p[:3, :3], T_p[:3, 3])
-    old = est._predict_numpy(T_p[:3, :3], T_p[:3, 3])
+    new = est.predictor(state, T_p[:3, :3], T_p[:3, 3])
+    old = est.predictor.numpy(state, T_p[:3, :3], T_p[:3, 3])
     # the bilinear weights of the resampling are exact in the kernel and quantised to 1/32
     # in OpenCV's remap, which on this noisy state moves rho by a median 0.014 % and p by
     # 0.15 % (measured); a geometric error would move most pixels by far more
@@ -336,15 +334,16 @@ def test_compiled_predict_matches_its_numpy_twin():
 def test_centroid_correction_recovers_a_linear_inverse_depth_under_uneven_texture():
     """The windowed estimate of a slanted surface is rho at the information centroid; the
     correction moves it back to the window's centre (option centroid_correction)."""
-    from uavnav.vision.depth import _blur, _centroid_corrected
+    from uavnav.vision.direct import _centroid_corrected
+    from uavnav.vision.motion import binomial_blur
 
     rng = np.random.default_rng(1)
     h, w = 60, 80
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     rho = (0.02 + 0.0004 * u + 0.0008 * v).astype(np.float32)  # a plane: linear inverse depth
     info = (rng.random((h, w)) ** 4).astype(np.float32) + np.float32(1e-3)  # uneven texture
-    den = _blur(info)
-    est = _blur(info * rho) / den  # what the windowed least squares returns (noise-free)
+    den = binomial_blur(info)
+    est = binomial_blur(info * rho) / den  # what the windowed least squares returns (noise-free)
     fixed = _centroid_corrected(est, info, den)
     inner = (slice(4, -4), slice(4, -4))
     before = np.abs(est - rho)[inner] / rho[inner]

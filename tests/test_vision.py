@@ -7,7 +7,7 @@ import pytest
 
 from uavnav.io.flightlog import open_log
 from uavnav.sim.truth import Truth
-from uavnav.vision.depth import DepthEstimator
+from uavnav.vision.depth_filter import DepthEstimator
 from uavnav.vision.pipeline import DepthPipeline, camera_poses_map, parse_motion_sigma, prepare_vision
 
 

@@ -291,7 +291,7 @@ class DepthPipeline:
     """
 
     def __init__(self, log, setup: VisionSetup, terrain=None, **depth_params):
-        from uavnav.vision.depth import DepthEstimator
+        from uavnav.vision.depth_filter import DepthEstimator
 
         self.log = log
         self.setup = setup
