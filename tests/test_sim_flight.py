@@ -10,7 +10,7 @@ from uavnav.errors import InputError
 from uavnav.geo import LocalFrame, crs_to_lonlat
 from uavnav.io.dem import Heightfield, read_dem, write_dem
 from uavnav.sim.camera import PinholeCamera, base_to_camera
-from uavnav.sim.flight import SensorNoise, Trajectory, simulate_sensors
+from uavnav.sim.flight import FlightTrajectory, SensorNoise, simulate_sensors
 from uavnav.sim.terrain import fractal_terrain
 
 W0, N0 = 560000.0, 4130000.0
@@ -64,7 +64,7 @@ def hills():
 def test_trajectory_follows_terrain_and_line():
     hf = hills()
     line = np.array([[W0 + 100, N0 - 100], [W0 + 400, N0 - 150], [W0 + 500, N0 - 500]])
-    tr = Trajectory(hf, line, agl=20.0, speed=8.0, rng=np.random.default_rng(0))
+    tr = FlightTrajectory(hf, line, agl=20.0, speed=8.0, rng=np.random.default_rng(0))
     t = np.arange(0, tr.duration, 0.05)
     p = tr.pose(t)
     # Starts and ends at the polyline ends; never below agl over the terrain.
@@ -99,7 +99,7 @@ def test_sensor_noise_statistics_match_the_stated_figures():
     z = np.full((400, 400), 50.0, np.float32)
     hf = Heightfield(z, W0, N0, 5.0, 5.0, "EPSG:32610")
     line = np.array([[W0 + 100, N0 - 1000], [W0 + 1900, N0 - 1000]])
-    tr = Trajectory(hf, line, agl=30.0, speed=6.0, rng=np.random.default_rng(1))
+    tr = FlightTrajectory(hf, line, agl=30.0, speed=6.0, rng=np.random.default_rng(1))
     lon0, lat0 = crs_to_lonlat("EPSG:32610", line[0, 0], line[0, 1])
     origin = LocalFrame(float(lon0[0]), float(lat0[0]), 50.0 - 32.0, "EPSG:32610", -32.0)
     noise = SensorNoise(gps_tau=2.0, odom_drift_tau=3.0)
@@ -125,7 +125,7 @@ def test_odometry_drift_matches_its_stated_covariance():
     z = np.full((60, 60), 50.0, np.float32)
     hf = Heightfield(z, W0, N0, 5.0, 5.0, "EPSG:32610")
     line = np.array([[W0 + 20, N0 - 150], [W0 + 260, N0 - 150]])
-    tr = Trajectory(hf, line, agl=30.0, speed=8.0, rng=np.random.default_rng(1))
+    tr = FlightTrajectory(hf, line, agl=30.0, speed=8.0, rng=np.random.default_rng(1))
     lon0, lat0 = crs_to_lonlat("EPSG:32610", line[0, 0], line[0, 1])
     origin = LocalFrame(float(lon0[0]), float(lat0[0]), 18.0, "EPSG:32610", -32.0)
     noise = SensorNoise()

@@ -1,5 +1,6 @@
 """``uavnav simulate`` end to end: the MCAP log, the GeoTIFF, the truth file, determinism."""
 
+import contextlib
 import hashlib
 from collections import defaultdict
 
@@ -357,3 +358,53 @@ def test_image_cdr_layout_by_hand(sim):
     truth = Truth.load(sim / "flight.truth.npz")
     rad = truth.scene.render(truth.camera, truth.T_map_cam[0]).radiance
     assert np.abs(img - rad).mean() < 3.0
+
+
+def test_config_errors_name_the_field(tmp_path):
+    from uavnav.errors import ConfigError
+    from uavnav.sim.flight import SensorNoise
+    from uavnav.sim.scenario import SimulationConfig
+
+    cases = [(dict(agl=0.0), "agl"), (dict(speed=-1.0), "speed"), (dict(max_frames=0), "max_frames"),
+             (dict(hfov=180.0), "hfov"), (dict(encoding="xml"), "encoding"),
+             (dict(compressed="gif"), "compressed"),
+             (dict(size=30.0), "size"), (dict(start=(200.0, 0.0)), "start"), (dict(name="a/b"), "name"),
+             (dict(terrain_only=True, dem_path="x.tif"), "terrain_only"),
+             (dict(noise=SensorNoise(gps_rate=0.0)), "noise"),
+             (dict(noise=SensorNoise(gps_white_h=-1.0)), "noise")]
+    for kw, field in cases:
+        with pytest.raises(ConfigError) as err:
+            SimulationConfig(**kw)
+        assert err.value.field == field, kw
+    c = SimulationConfig(agl=20, width=64.0, start=(-122, 37))
+    assert isinstance(c.agl, float) and isinstance(c.width, int) and c.start == (-122.0, 37.0)
+    # the command names the flags
+    res = CliRunner().invoke(cli, ["simulate", "-o", str(tmp_path / "x"), "--terrain-only", "--dem", "d.tif"])
+    assert res.exit_code == 1 and "--terrain-only:" in res.output and "Traceback" not in res.output
+    res = CliRunner().invoke(cli, ["simulate", "-o", str(tmp_path / "x"), "--noise", "imu_rate=0"])
+    assert res.exit_code == 1 and "--noise: imu_rate must be > 0" in res.output
+    assert not (tmp_path / "x").exists()
+
+
+def test_simulate_library_writes_all_outputs_or_none(sim, tmp_path):
+    from uavnav.errors import InputError
+    from uavnav.sim.scenario import SimulationConfig, simulate
+
+    small = dict(dem_path=str(sim / "dem.tif"), start=tuple(map(float, START.split(","))),
+                 goal=tuple(map(float, GOAL.split(","))), width=32, height=24, max_frames=4, seed=5)
+    out = tmp_path / "o"
+    # an output that is an input: refused, and no other output appears
+    with pytest.raises(InputError, match="overwrite the input"):
+        simulate(SimulationConfig(**small), out, png=sim / "dem.tif")
+    assert not out.exists()
+    seen = []
+    summary = simulate(SimulationConfig(**small), out, png=out / "o.png",
+                       progress=lambda frames: (seen.append(len(frames)), contextlib.nullcontext(frames))[1])
+    assert seen == [4] and summary.frames == 4 and summary.terrain is None
+    assert [p.name for p in summary.files] == ["flight.mcap", "flight.truth.npz", "o.png"]
+    assert all(p.exists() for p in summary.files) and not (out / "dem.tif").exists()
+    assert len(Truth.load(out / "flight.truth.npz")) == 4
+    assert any(line.startswith("rendered 4 frames 32x24") for line in summary.lines())
+    t = simulate(SimulationConfig(terrain_only=True, size=400.0, cell=10.0, seed=2), tmp_path / "t")
+    assert [p.name for p in t.files] == ["dem.tif"] and t.frames == 0 and "40x40 cells" in t.terrain
+    assert sorted(p.name for p in (tmp_path / "t").iterdir()) == ["dem.tif"]

@@ -6,8 +6,8 @@ import pytest
 from uavnav.grid import GridSpec
 from uavnav.io.dem import Heightfield
 from uavnav.sim.camera import PinholeCamera, base_to_camera, look_at
-from uavnav.sim.render import BOX, CYLINDER, SKY, TERRAIN, Scene
-from uavnav.sim.world import Box, Cylinder, World
+from uavnav.sim.render import Scene
+from uavnav.sim.world import BOX, CYLINDER, SKY, TERRAIN, Box, Cylinder, World
 
 W0, N0 = 560000.0, 4130000.0  # a corner in UTM 10N
 

@@ -4,7 +4,7 @@ Frames and units: the true trajectory lives in the **map frame** (x easting, y n
 in the DEM's CRS, z metres AMSL); the body frame ``base_link`` is FLU (x forward, y
 left, z up); angles in radians, times in seconds since the log's epoch.
 
-Trajectory (:class:`Trajectory`):
+Trajectory (:class:`FlightTrajectory`):
 
 * the waypoint polyline is resampled every metre and smoothed with a Gaussian of
   ``turn_sigma`` metres (ends pinned by odd reflection), which rounds corners into
@@ -27,7 +27,7 @@ GPS corrections) plus a small white noise, with a covariance that states its gro
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -40,7 +40,7 @@ from uavnav.io.dem import Heightfield
 GRAVITY = 9.80665
 
 
-@dataclass
+@dataclass(frozen=True)
 class SensorNoise:
     """Noise figures of the simulated sensors (1-sigma; SI units).
 
@@ -96,6 +96,32 @@ class SensorNoise:
         """Variance (rad^2) of the odometry yaw error after ``t`` s."""
         g = _iou_var_factor(np.asarray(t, float), self.odom_drift_tau)
         return self.odom_att_white**2 + self.odom_yaw_drift_rate**2 * g
+
+
+# Units and one-line descriptions of the noise figures (``uavnav simulate --help``).
+NOISE_UNITS = {
+    "gps_rate": "Hz", "gps_white_h": "m", "gps_white_v": "m", "gps_markov_h": "m", "gps_markov_v": "m",
+    "gps_tau": "s", "imu_rate": "Hz", "gyro_noise": "rad/s", "gyro_bias": "rad/s",
+    "gyro_bias_walk": "rad/s/sqrt(s)", "accel_noise": "m/s^2", "accel_bias": "m/s^2", "orient_rp": "rad",
+    "orient_yaw": "rad", "odom_rate": "Hz", "odom_drift_vel_h": "m/s", "odom_drift_vel_v": "m/s",
+    "odom_drift_tau": "s", "odom_yaw_drift_rate": "rad/s", "odom_pos_white": "m", "odom_att_white": "rad",
+    "odom_vel_noise": "m/s", "image_noise": "DN (8-bit)",
+}
+NOISE_TEXT = {
+    "gps_white_h": "GPS white error, east/north", "gps_white_v": "GPS white error, up",
+    "gps_markov_h": "GPS Gauss-Markov error, east/north", "gps_markov_v": "GPS Gauss-Markov error, up",
+    "gps_tau": "GPS Gauss-Markov time constant", "gps_rate": "GPS fix rate",
+    "imu_rate": "IMU rate", "gyro_noise": "gyro white noise per sample", "gyro_bias": "gyro constant bias",
+    "gyro_bias_walk": "gyro bias random walk", "accel_noise": "accelerometer white noise",
+    "accel_bias": "accelerometer bias", "orient_rp": "IMU orientation error, roll/pitch",
+    "orient_yaw": "IMU orientation error, yaw", "odom_rate": "odometry rate",
+    "odom_drift_vel_h": "odometry drift velocity (OU), horizontal",
+    "odom_drift_vel_v": "odometry drift velocity (OU), vertical",
+    "odom_drift_tau": "odometry drift time constant",
+    "odom_yaw_drift_rate": "odometry yaw drift rate (OU)", "odom_pos_white": "odometry white position noise",
+    "odom_att_white": "odometry white attitude noise", "odom_vel_noise": "odometry twist noise",
+    "image_noise": "camera read noise",
+}
 
 
 def _iou_var_factor(t: np.ndarray, tau: float) -> np.ndarray:
@@ -169,7 +195,7 @@ class Pose:
         return T
 
 
-class Trajectory:
+class FlightTrajectory:
     """Smooth terrain-following flight along a polyline (see module docstring).
 
     Parameters
@@ -311,11 +337,26 @@ class SensorData:
     odom_err_pos: np.ndarray
     odom_twist_cov: np.ndarray
 
+    #: the per-message arrays of each stream (first axis = message), by time field
+    STREAMS = {
+        "gps_t": ("gps_t", "gps_lon", "gps_lat", "gps_alt"),
+        "imu_t": ("imu_t", "imu_quat", "imu_gyro", "imu_accel"),
+        "odom_t": ("odom_t", "odom_pos", "odom_quat", "odom_lin", "odom_ang", "odom_cov", "odom_err_pos"),
+    }
+
+    def until(self, t_end: float) -> SensorData:
+        """The streams' messages at times <= ``t_end`` s (1 ns tolerance); constants kept."""
+        cut = {}
+        for t_name, names in self.STREAMS.items():
+            keep = getattr(self, t_name) <= t_end + 1e-9
+            cut.update({n: getattr(self, n)[keep] for n in names})
+        return replace(self, **cut)
+
 
 class EnuRotations:
     """Rotation ENU <- map along a trajectory (grid convergence), sampled at 1 Hz and slerped."""
 
-    def __init__(self, origin, traj: Trajectory):
+    def __init__(self, origin, traj: FlightTrajectory):
         from scipy.spatial.transform import Slerp
 
         tg = np.arange(0.0, traj.duration + 2.0, 1.0)
@@ -329,7 +370,7 @@ class EnuRotations:
         return self._slerp(np.clip(np.asarray(t, float), 0.0, self._tmax))
 
 
-def simulate_sensors(traj: Trajectory, origin, noise: SensorNoise, rng: np.random.Generator,
+def simulate_sensors(traj: FlightTrajectory, origin, noise: SensorNoise, rng: np.random.Generator,
                      enu_rot: EnuRotations | None = None) -> SensorData:
     """Noisy GPS, IMU and odometry along ``traj`` (see :class:`SensorNoise` for the models).
 

@@ -1,4 +1,4 @@
-"""Terrain: a procedural digital elevation model (DEM) (stored by :mod:`uavnav.io.dem`).
+"""Terrain: a procedural digital elevation model (DEM) (stored by :mod:`uavnav.io.dem`), cropping.
 
 A :class:`Heightfield` is a north-up grid of terrain heights in a projected CRS:
 ``z[i, j]`` is the orthometric height (metres AMSL) at the cell centre::
@@ -97,3 +97,18 @@ def sample_heightfield(center_lon: float, center_lat: float, size_m: float, cell
     north = float(np.round((float(cy[0]) + n * cell / 2) / cell) * cell)
     z = fractal_terrain(n, n, cell, seed, **kwargs)
     return Heightfield(z=z, west=west, north=north, dx=cell, dy=cell, crs=crs_to_string(crs))
+
+
+def crop_heightfield(hf: Heightfield, xmin: float, xmax: float, ymin: float, ymax: float) -> Heightfield:
+    """The cells of ``hf`` that cover the box [xmin, xmax] x [ymin, ymax] (map metres).
+
+    Returns ``hf`` itself when the box covers it whole; ``valid`` is cropped alike.
+    """
+    j0 = max(int(np.floor((xmin - hf.west) / hf.dx)), 0)
+    j1 = min(int(np.ceil((xmax - hf.west) / hf.dx)), hf.nx)
+    i0 = max(int(np.floor((hf.north - ymax) / hf.dy)), 0)
+    i1 = min(int(np.ceil((hf.north - ymin) / hf.dy)), hf.ny)
+    if j1 - j0 >= hf.nx and i1 - i0 >= hf.ny:
+        return hf
+    return Heightfield(hf.z[i0:i1, j0:j1].copy(), hf.west + j0 * hf.dx, hf.north - i0 * hf.dy, hf.dx, hf.dy,
+                       hf.crs, None if hf.valid is None else hf.valid[i0:i1, j0:j1].copy())

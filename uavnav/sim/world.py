@@ -26,6 +26,12 @@ from uavnav.io.dem import Heightfield
 
 MATERIALS = {"building": 0, "tree": 1, "pole": 2}
 
+# Surface kinds of a ray's hit (the renderer's ``kind`` image).
+SKY = 0
+TERRAIN = 1
+BOX = 2
+CYLINDER = 3
+
 
 @dataclass(frozen=True)
 class Box:
