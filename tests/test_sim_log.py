@@ -408,3 +408,23 @@ def test_simulate_library_writes_all_outputs_or_none(sim, tmp_path):
     t = simulate(SimulationConfig(terrain_only=True, size=400.0, cell=10.0, seed=2), tmp_path / "t")
     assert [p.name for p in t.files] == ["dem.tif"] and t.frames == 0 and "40x40 cells" in t.terrain
     assert sorted(p.name for p in (tmp_path / "t").iterdir()) == ["dem.tif"]
+
+
+def test_ros2_message_definitions_written_once():
+    """One body per message; the flight log and depth.mcap differ only in style (bytes kept)."""
+    from uavnav.io import depth_mcap
+    from uavnav.io.ros2msgs import dependencies
+
+    assert dependencies("nav_msgs/msg/Odometry") == [
+        "std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/PoseWithCovariance",
+        "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion",
+        "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist", "geometry_msgs/Vector3"]
+    log_info, depth_info = msgdef("sensor_msgs/msg/CameraInfo"), depth_mcap.CAMERA_INFO_MSGDEF
+    assert "\nRegionOfInterest roi\n" in log_info and "\nfloat64[9]  k\n" in log_info
+    assert "\nsensor_msgs/RegionOfInterest roi\n" in depth_info and "\nfloat64[9] k\n" in depth_info
+    assert log_info.split("=" * 80)[1:] == depth_info.split("=" * 80)[1:]  # same dependency sections
+    assert depth_mcap.IMAGE_MSGDEF == msgdef("sensor_msgs/msg/Image")
+    sections = [sorted(d.split("=" * 80)) for d in (depth_mcap.TF_MSGDEF, msgdef("tf2_msgs/msg/TFMessage"))]
+    assert sections[0] == sections[1]  # the same sections, in depth.mcap's own order
+    with pytest.raises(ValueError, match="dependency set"):
+        msgdef("tf2_msgs/msg/TFMessage", order=["std_msgs/Header"])
