@@ -1,5 +1,6 @@
 """``uavnav simulate`` end to end: the MCAP log, the GeoTIFF, the truth file, determinism."""
 
+import contextlib
 import hashlib
 from collections import defaultdict
 
@@ -14,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from uavnav.cli.main import cli
 
 from uavnav.io.dem import read_dem
-from uavnav.sim.logwriter import ros2_msgdef
+from uavnav.io.ros2msgs import msgdef
 from uavnav.sim.truth import Truth
 
 START = "-122.2808,37.3215"
@@ -71,7 +72,7 @@ def test_log_topics_schemas_counts_rates(sim):
     assert all(s.encoding == "ros2msg" for s in topics.values())
     assert all(c.message_encoding == "cdr" for c in summary.channels.values())
     for t, s in topics.items():
-        assert s.data.decode() == ros2_msgdef(EXPECTED[t])
+        assert s.data.decode() == msgdef(EXPECTED[t])
     n = len(truth)
     dur = truth.stamps[-1] - truth.stamps[0]
     assert len(msgs["/camera/image_raw"]) == len(msgs["/camera/camera_info"]) == n
@@ -357,3 +358,73 @@ def test_image_cdr_layout_by_hand(sim):
     truth = Truth.load(sim / "flight.truth.npz")
     rad = truth.scene.render(truth.camera, truth.T_map_cam[0]).radiance
     assert np.abs(img - rad).mean() < 3.0
+
+
+def test_config_errors_name_the_field(tmp_path):
+    from uavnav.errors import ConfigError
+    from uavnav.sim.flight import SensorNoise
+    from uavnav.sim.scenario import SimulationConfig
+
+    cases = [(dict(agl=0.0), "agl"), (dict(speed=-1.0), "speed"), (dict(max_frames=0), "max_frames"),
+             (dict(hfov=180.0), "hfov"), (dict(encoding="xml"), "encoding"),
+             (dict(compressed="gif"), "compressed"),
+             (dict(size=30.0), "size"), (dict(start=(200.0, 0.0)), "start"), (dict(name="a/b"), "name"),
+             (dict(terrain_only=True, dem_path="x.tif"), "terrain_only"),
+             (dict(noise=SensorNoise(gps_rate=0.0)), "noise"),
+             (dict(noise=SensorNoise(gps_white_h=-1.0)), "noise")]
+    for kw, field in cases:
+        with pytest.raises(ConfigError) as err:
+            SimulationConfig(**kw)
+        assert err.value.field == field, kw
+    c = SimulationConfig(agl=20, width=64.0, start=(-122, 37))
+    assert isinstance(c.agl, float) and isinstance(c.width, int) and c.start == (-122.0, 37.0)
+    # the command names the flags
+    res = CliRunner().invoke(cli, ["simulate", "-o", str(tmp_path / "x"), "--terrain-only", "--dem", "d.tif"])
+    assert res.exit_code == 1 and "--terrain-only:" in res.output and "Traceback" not in res.output
+    res = CliRunner().invoke(cli, ["simulate", "-o", str(tmp_path / "x"), "--noise", "imu_rate=0"])
+    assert res.exit_code == 1 and "--noise: imu_rate must be > 0" in res.output
+    assert not (tmp_path / "x").exists()
+
+
+def test_simulate_library_writes_all_outputs_or_none(sim, tmp_path):
+    from uavnav.errors import InputError
+    from uavnav.sim.scenario import SimulationConfig, simulate
+
+    small = dict(dem_path=str(sim / "dem.tif"), start=tuple(map(float, START.split(","))),
+                 goal=tuple(map(float, GOAL.split(","))), width=32, height=24, max_frames=4, seed=5)
+    out = tmp_path / "o"
+    # an output that is an input: refused, and no other output appears
+    with pytest.raises(InputError, match="overwrite the input"):
+        simulate(SimulationConfig(**small), out, png=sim / "dem.tif")
+    assert not out.exists()
+    seen = []
+    summary = simulate(SimulationConfig(**small), out, png=out / "o.png",
+                       progress=lambda frames: (seen.append(len(frames)), contextlib.nullcontext(frames))[1])
+    assert seen == [4] and summary.frames == 4 and summary.terrain is None
+    assert [p.name for p in summary.files] == ["flight.mcap", "flight.truth.npz", "o.png"]
+    assert all(p.exists() for p in summary.files) and not (out / "dem.tif").exists()
+    assert len(Truth.load(out / "flight.truth.npz")) == 4
+    assert any(line.startswith("rendered 4 frames 32x24") for line in summary.lines())
+    t = simulate(SimulationConfig(terrain_only=True, size=400.0, cell=10.0, seed=2), tmp_path / "t")
+    assert [p.name for p in t.files] == ["dem.tif"] and t.frames == 0 and "40x40 cells" in t.terrain
+    assert sorted(p.name for p in (tmp_path / "t").iterdir()) == ["dem.tif"]
+
+
+def test_ros2_message_definitions_written_once():
+    """One body per message; the flight log and depth.mcap differ only in style (bytes kept)."""
+    from uavnav.io import depth_mcap
+    from uavnav.io.ros2msgs import dependencies
+
+    assert dependencies("nav_msgs/msg/Odometry") == [
+        "std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/PoseWithCovariance",
+        "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion",
+        "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist", "geometry_msgs/Vector3"]
+    log_info, depth_info = msgdef("sensor_msgs/msg/CameraInfo"), depth_mcap.CAMERA_INFO_MSGDEF
+    assert "\nRegionOfInterest roi\n" in log_info and "\nfloat64[9]  k\n" in log_info
+    assert "\nsensor_msgs/RegionOfInterest roi\n" in depth_info and "\nfloat64[9] k\n" in depth_info
+    assert log_info.split("=" * 80)[1:] == depth_info.split("=" * 80)[1:]  # same dependency sections
+    assert depth_mcap.IMAGE_MSGDEF == msgdef("sensor_msgs/msg/Image")
+    sections = [sorted(d.split("=" * 80)) for d in (depth_mcap.TF_MSGDEF, msgdef("tf2_msgs/msg/TFMessage"))]
+    assert sections[0] == sections[1]  # the same sections, in depth.mcap's own order
+    with pytest.raises(ValueError, match="dependency set"):
+        msgdef("tf2_msgs/msg/TFMessage", order=["std_msgs/Header"])

@@ -8,7 +8,7 @@ import pytest
 from uavnav.errors import ConfigError
 from uavnav.io.flightlog import open_log
 from uavnav.sim.truth import Truth
-from uavnav.vision.depth import DepthEstimator
+from uavnav.vision.depth_filter import DepthEstimator
 from uavnav.vision.odometry import Odometry
 from uavnav.vision.pipeline import DepthPipeline, camera_poses_map, prepare_vision
 
