@@ -11,12 +11,13 @@ from scipy.stats import norm
 
 from uavnav.errors import ConfigError, InputError
 from uavnav.grid import GridSpec
+from uavnav.io.dem import dem_on_grid
 from uavnav.io.route import Route
 from uavnav.riskmap._reference import ReferenceRiskMap
 from uavnav.riskmap.grid_setup import altitude_span, extent_around_route, extent_around_trajectory, make_grid
 from uavnav.riskmap.map import RiskMap
 from uavnav.riskmap.model import SensorModel, logit, sensor_model, update_logodds, update_probability
-from uavnav.riskmap.prior import HeightPrior, ground_from_dem, prior_from_dem
+from uavnav.riskmap.prior import HeightPrior, prior_from_dem
 
 # the compiled kernel and its numpy twin (the centre-pixel method)
 ENGINES = {"numba": RiskMap, "numpy": ReferenceRiskMap}
@@ -315,7 +316,7 @@ def test_dem_prior_marks_cells_under_the_terrain_occupied(tmp_path):
     ) as dst:
         dst.write(dem, 1)
     spec = GridSpec("EPSG:32610", west + 20, north - 20, 90.0, 2.0, 60, 50, 40)
-    ground = ground_from_dem(spec, path)
+    ground = dem_on_grid(path, spec.crs, spec.transform, (spec.ny, spec.nx))
     np.testing.assert_allclose(ground, np.tile(100 + 0.2 * (spec.x_centers() - west), (50, 1)), atol=1e-3)
     curve = HeightPrior()
     r0 = prior_from_dem(spec, ground, curve)

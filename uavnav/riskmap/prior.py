@@ -1,6 +1,6 @@
 """The prior R_0 of the risk map from the terrain (the updating law (4) needs it per cell).
 
-:func:`ground_from_dem` gives the terrain elevation of each grid column,
+:func:`uavnav.io.dem.dem_on_grid` gives the terrain elevation of each grid column,
 :func:`prior_from_dem` turns it into R_0 per cell with a :class:`HeightPrior`: likely
 occupied near the ground, rarely high up, near certain under the terrain surface.
 """
@@ -14,7 +14,7 @@ import numpy as np
 from uavnav.errors import ConfigError, InputError
 from uavnav.grid import GridSpec
 
-__all__ = ["HeightPrior", "ground_from_dem", "prior_from_dem"]
+__all__ = ["HeightPrior", "prior_from_dem"]
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ def prior_from_dem(
     spec : GridSpec
         The risk-map grid.
     ground : ndarray, shape (ny, nx)
-        Terrain elevation (m AMSL) per column (:func:`ground_from_dem`); NaN where
+        Terrain elevation (m AMSL) per column (:func:`uavnav.io.dem.dem_on_grid`); NaN where
         unknown: those columns get the flat prior.
     curve : HeightPrior, optional
         Prior above ground (default :class:`HeightPrior`).
@@ -94,31 +94,3 @@ def prior_from_dem(
     r0 = frac_under * curve.p_under + (1.0 - frac_under) * above
     r0 = np.where(np.isfinite(g), r0, flat)
     return r0.astype(np.float32)
-
-
-def ground_from_dem(spec: GridSpec, dem_path) -> np.ndarray:
-    """Terrain elevation (m AMSL) per grid column: the DEM averaged over each column.
-
-    The DEM is reprojected onto the grid's 2D raster (same CRS and cell) with average
-    resampling; columns the DEM does not cover are NaN.
-    """
-    import rasterio
-    from rasterio.warp import Resampling, reproject
-
-    from uavnav.geo import as_crs
-
-    out = np.full((spec.ny, spec.nx), np.nan, np.float32)
-    try:
-        with rasterio.open(dem_path) as src:
-            reproject(
-                source=rasterio.band(src, 1),
-                destination=out,
-                src_nodata=src.nodata,
-                dst_transform=spec.transform,
-                dst_crs=as_crs(spec.crs),
-                dst_nodata=np.nan,
-                resampling=Resampling.average,
-            )
-    except rasterio.errors.RasterioIOError as exc:
-        raise InputError(f"cannot read DEM {dem_path}: {exc}") from exc
-    return out

@@ -22,9 +22,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from uavnav.errors import ConfigError, InputError
+from uavnav.io.dem import dem_on_grid
 from uavnav.riskmap.grid_setup import altitude_span, extent_around_route, extent_around_trajectory, make_grid
 from uavnav.riskmap.model import SensorModel, probability_interval
-from uavnav.riskmap.prior import HeightPrior, ground_from_dem, prior_from_dem
+from uavnav.riskmap.prior import HeightPrior, prior_from_dem
 
 if TYPE_CHECKING:
     from uavnav.riskmap.map import RiskMap
@@ -190,7 +191,7 @@ def build_riskmap(
 
     spec2d = make_grid(crs, bounds, (0.0, config.cell), config.cell)
     ground = (
-        ground_from_dem(spec2d, dem_path)
+        dem_on_grid(dem_path, spec2d.crs, spec2d.transform, (spec2d.ny, spec2d.nx))
         if dem_path is not None
         else np.full((spec2d.ny, spec2d.nx), np.nan, np.float32)
     )
