@@ -179,7 +179,7 @@ def run_coarse(dem: str, level: int) -> dict:
 
     from uavnav.io.dem import Dem
     from uavnav.strategic.graphsearch import dense_graph, shortest_path
-    from uavnav.strategic.objectives import eq1_objective
+    from uavnav.strategic.objectives import edge_costs, eq1_objective
     from uavnav.strategic.planner import TerrainModel, _fields
 
     with Dem(dem) as d:
@@ -198,16 +198,17 @@ def run_coarse(dem: str, level: int) -> dict:
     graph = dense_graph(co.valid)
     gi = graph.index(graph.rows, graph.cols)
     f = _fields(co.z[graph.rows, graph.cols][gi], co.rough[graph.rows, graph.cols][gi], dx, dy)
-    wts = obj.edge_weights(graph, f)
+    costs = edge_costs(obj, graph, f)
+    wts = costs.weights
     t_build = time.perf_counter() - t0
     si, gi_ = int(graph.index([s[0]], [s[1]])[0]), int(graph.index([g[0]], [g[1]])[0])
     for alg in ("dijkstra", "astar"):
         t1 = time.perf_counter()
-        r = shortest_path(graph, wts, si, gi_, alg, dx, dy, obj.rate_bound())
+        r = shortest_path(graph, wts, si, gi_, alg, dx, dy, costs.rate_bound)
         out[alg] = {"cost": r.cost, "search_s": time.perf_counter() - t1, "expanded": r.expanded}
     out["graph_and_weights_s"] = t_build
     cell = np.full((h, w), np.inf)
-    cell[graph.rows, graph.cols] = obj.cell_cost(f)
+    cell[graph.rows, graph.cols] = costs.cell_rate
     t2 = time.perf_counter()
     mcp = MCP_Geometric(cell, fully_connected=True, sampling=(dy, dx))
     cum, _ = mcp.find_costs([s], [g])

@@ -13,7 +13,7 @@ MCP's cumulative cost *from* it, so the whole field is compared, not only the fa
 Measured:
 
 * optimal corner-to-corner cost and max relative difference over all reachable cells;
-* wall time of ours (``tactical.solve``; numba compiled beforehand) and of
+* wall time of ours (``uavnav.solver.solve``; numba compiled beforehand) and of
   ``MCP_Geometric(costs, fully_connected=True).find_costs([start], [end])`` (which stops when the
   far corner is settled), both in this process, and the ratio ours / MCP;
 * replanning: a 3x3x3 block of obstacles dropped on the optimal path half-way; the warm-started
@@ -30,9 +30,10 @@ import copy
 import time
 
 import numpy as np
-from skimage.graph import MCP_Geometric
 
-from uavnav.tactical import solver as tactical
+from uavnav.objectives import WeightedSum
+from uavnav.tactical.objectives import CellRateObjective, PlanContext, cost_fields
+from uavnav.tactical.solver import CostFields, bellman_residual, solve
 
 
 def make_grid(shape, rng, frac=0.2, uniform=True):
@@ -43,11 +44,11 @@ def make_grid(shape, rng, frac=0.2, uniform=True):
 
 
 def ours(costs):
-    ctx = tactical.PlanContext(risk=np.zeros(costs.shape), spec=_spec(costs.shape),
+    ctx = PlanContext(risk=np.zeros(costs.shape), spec=_spec(costs.shape),
                                ground=np.zeros(costs.shape[1:]))
-    fields = tactical.WeightedSum([(1.0, tactical.CellRateObjective(costs))]).fields(ctx)
+    fields = cost_fields(WeightedSum([(1.0, CellRateObjective(costs))]), ctx)
     t0 = time.perf_counter()
-    sol = tactical.solve(fields, 1.0, (0, 0, 0))
+    sol = solve(fields, 1.0, (0, 0, 0))
     return sol, fields, time.perf_counter() - t0
 
 
@@ -58,6 +59,8 @@ def _spec(shape):
 
 
 def mcp(costs):
+    from skimage.graph import MCP_Geometric  # a bench extra: imported only when run
+
     t0 = time.perf_counter()
     m = MCP_Geometric(costs, fully_connected=True)
     cum, _ = m.find_costs([(0, 0, 0)], [tuple(n - 1 for n in costs.shape)])
@@ -93,24 +96,24 @@ def bench(shape, seed, repeat, uniform=True):
     costs2 = costs.copy()
     sl = tuple(slice(max(c - 1, 0), c + 2) for c in (k, i, j))
     costs2[sl] = np.inf
-    ctx = tactical.PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
-    f2 = tactical.WeightedSum([(1.0, tactical.CellRateObjective(costs2))]).fields(ctx)
+    ctx = PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
+    f2 = cost_fields(WeightedSum([(1.0, CellRateObjective(costs2))]), ctx)
     t_warm, t_copy, t_cold, t_box = [], [], [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        warm = tactical.solve(f2, 1.0, (0, 0, 0), warm=sol)
+        warm = solve(f2, 1.0, (0, 0, 0), warm=sol)
         t_copy.append(time.perf_counter() - t0)
         prev = copy.deepcopy(sol)
         t0 = time.perf_counter()
-        warm = tactical.solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True)
+        warm = solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True)
         t_warm.append(time.perf_counter() - t0)
         prev = copy.deepcopy(sol)
         t0 = time.perf_counter()
-        boxed = tactical.solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True, changed_box=sl)
+        boxed = solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True, changed_box=sl)
         t_box.append(time.perf_counter() - t0)
         assert np.array_equal(boxed.J, warm.J)
         t0 = time.perf_counter()
-        cold = tactical.solve(f2, 1.0, (0, 0, 0))
+        cold = solve(f2, 1.0, (0, 0, 0))
         t_cold.append(time.perf_counter() - t0)
     Jw, Jc = warm.cost_to_go(), cold.cost_to_go()
     fin = np.isfinite(Jc)
@@ -133,16 +136,16 @@ def bench_slip(shape, seed, p=0.1):
     """The stochastic solver (no peer): time, sweeps and Bellman residual with slip p."""
     rng = np.random.default_rng(seed)
     costs = make_grid(shape, rng)
-    ctx = tactical.PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
-    fields = tactical.WeightedSum([(1.0, tactical.CellRateObjective(costs))]).fields(ctx)
+    ctx = PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
+    fields = cost_fields(WeightedSum([(1.0, CellRateObjective(costs))]), ctx)
     t0 = time.perf_counter()
-    sol = tactical.solve(fields, 1.0, (0, 0, 0), slip=p)
+    sol = solve(fields, 1.0, (0, 0, 0), slip=p)
     t = time.perf_counter() - t0
-    det = tactical.solve(fields, 1.0, (0, 0, 0))
+    det = solve(fields, 1.0, (0, 0, 0))
     end = tuple(n - 1 for n in shape)
     print(f"slip {p} on {shape[2]}x{shape[1]}x{shape[0]}: {t:.3f} s ({sol.sweeps} sweeps after "
           f"{sol.stats['deterministic_init_sweeps']} deterministic ones, {sol.updates / costs.size:.1f} "
-          f"updates/cell), Bellman residual {tactical.bellman_residual(sol):.1e} (tol {sol.tol:.0e}); "
+          f"updates/cell), Bellman residual {bellman_residual(sol):.1e} (tol {sol.tol:.0e}); "
           f"corner cost {sol.cost_to_go()[end]:.3f} vs deterministic {det.cost_to_go()[end]:.3f}")
 
 
@@ -178,9 +181,9 @@ def bench_samples(out_dir, truth_path):
     c = clear[tuple(kij[inside].T)].min() - 0.5 * spec.cell
     # shortest safe path with full knowledge: length only, truly occupied cells forbidden
     node = np.where(occupied, np.inf, 0.0)
-    fields = tactical.CostFields(node, np.ones(spec.shape))
+    fields = CostFields(node, np.ones(spec.shape))
     start, goal = tuple(kij_cells[0]), tuple(kij_cells[-1])
-    sol = tactical.solve(fields, spec.cell, goal)
+    sol = solve(fields, spec.cell, goal)
     legs_len = sol.cost_to_go()[start]
     print(f"samples ({out}): trajectory {doc['properties']['summary']['length_m']:.1f} m through "
           f"{inside.sum()} samples inside the map; truly occupied cells crossed: {int(hit.sum())} "
@@ -208,9 +211,9 @@ def main():
     ours(make_grid((4, 5, 6), np.random.default_rng(0)))
     s0 = ours(make_grid((4, 5, 6), np.random.default_rng(0)))
     s0[1].node[2, 2, 2] = np.inf
-    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=copy.deepcopy(s0[0]))
-    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=copy.deepcopy(s0[0]), inplace=True)
-    tactical.solve(s0[1], 1.0, (0, 0, 0), warm=s0[0], inplace=True, changed_box=np.s_[2:3, 2:3, 2:3])
+    solve(s0[1], 1.0, (0, 0, 0), warm=copy.deepcopy(s0[0]))
+    solve(s0[1], 1.0, (0, 0, 0), warm=copy.deepcopy(s0[0]), inplace=True)
+    solve(s0[1], 1.0, (0, 0, 0), warm=s0[0], inplace=True, changed_box=np.s_[2:3, 2:3, 2:3])
     for size in args.sizes.split(","):
         nx, ny, nz = (int(v) for v in size.lower().split("x"))
         bench((nz, ny, nx), args.seed, args.repeat, uniform=not args.random_costs)

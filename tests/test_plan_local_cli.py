@@ -115,8 +115,9 @@ def test_plan_local_errors_are_one_line_and_leave_no_files(tmp_path, case, msg):
 
 
 def test_plan_local_replay_reports_changes(tmp_path, monkeypatch):
-    """--replay wiring, with riskmap_io.iter_snapshots replaced by in-memory snapshots."""
+    """--replay wiring, with the snapshot reader replaced by in-memory snapshots."""
     import uavnav.riskmap.outputs as rio
+    import uavnav.tactical.local_plan as local_plan
 
     spec, risk = make_world(tmp_path, building=False)
     route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
@@ -129,7 +130,7 @@ def test_plan_local_replay_reports_changes(tmp_path, monkeypatch):
                 r[:12, 14:26, 30:33] = 0.96  # a new obstacle across the path
             yield rio.Snapshot(t=float(n), risk=r, spec=spec, position=a + [5.0 * n, 0, 0])
 
-    monkeypatch.setattr(rio, "iter_snapshots", fake_snapshots)
+    monkeypatch.setattr(local_plan, "iter_snapshots", fake_snapshots)
     (tmp_path / "riskmap.mcap").write_bytes(b"")
     res = run([tmp_path / "riskmap.tif", "--route", route, "-o", tmp_path / "local.geojson",
                "--replay", tmp_path / "riskmap.mcap"])

@@ -14,7 +14,7 @@ from uavnav.errors import InputError, NoPathError
 from uavnav.io.dem import Dem
 from uavnav.strategic import wavelets as wv
 from uavnav.strategic.graphsearch import dense_graph, grid_graph, shortest_path
-from uavnav.strategic.objectives import CellFields, eq1_objective, path_cost
+from uavnav.strategic.objectives import CellFields, edge_costs, eq1_objective, path_cost
 from uavnav.strategic.planner import TerrainModel, lift_path, plan_route, rdp, select_waypoints
 
 X0, Y0 = 560000.0, 4130000.0
@@ -35,7 +35,8 @@ def test_dijkstra_astar_equal_csgraph(seed):
     z = rng.uniform(0, 200, g.size)[gi]
     fields = CellFields(z, rng.uniform(0, 5, g.size), float(rng.uniform(5, 50)), float(rng.uniform(5, 50)))
     obj = eq1_objective(tuple(rng.uniform(0.1, 2, 3)), 2.0, 0.0, 200.0, climb_weight=float(rng.uniform(0, 2)))
-    wts = obj.edge_weights(g, fields)
+    costs = edge_costs(obj, g, fields)
+    wts = costs.weights
     s, t = int(g.index([0], [0])[0]), int(g.index([h - 1], [w - 1])[0])
     u = np.repeat(np.arange(g.size), 8)
     m = g.nbr.ravel() >= 0
@@ -45,8 +46,8 @@ def test_dijkstra_astar_equal_csgraph(seed):
         with pytest.raises(NoPathError):
             shortest_path(g, wts, s, t, "dijkstra")
         return
-    rd = shortest_path(g, wts, s, t, "dijkstra", fields.dx, fields.dy, obj.rate_bound())
-    ra = shortest_path(g, wts, s, t, "astar", fields.dx, fields.dy, obj.rate_bound())
+    rd = shortest_path(g, wts, s, t, "dijkstra", fields.dx, fields.dy, costs.rate_bound)
+    ra = shortest_path(g, wts, s, t, "astar", fields.dx, fields.dy, costs.rate_bound)
     assert rd.cost == pytest.approx(ref, rel=1e-12)
     assert ra.cost == pytest.approx(ref, rel=1e-12)
     assert path_cost(wts, g, ra.nodes) == pytest.approx(ref, rel=1e-12)
@@ -59,8 +60,8 @@ def test_mcp_form_with_zero_climb():
     g = dense_graph(np.ones((6, 7), bool))
     f = CellFields(rng.uniform(0, 100, g.size), rng.uniform(0, 3, g.size), 10.0, 20.0)
     obj = eq1_objective((1.0, 0.7, 0.3), 1.5, 0.0, 100.0, climb_weight=0.0)
-    w = obj.edge_weights(g, f)
-    c = obj.cell_cost(f)
+    costs = edge_costs(obj, g, f)
+    w, c = costs.weights, costs.cell_rate
     u, k = 10, 7  # neighbour (+1, +1)
     v = g.nbr[u, k]
     assert w[u, k] == pytest.approx(np.hypot(10, 20) * (c[u] + c[v]) / 2)
@@ -264,14 +265,33 @@ def test_bad_arguments(tmp_path):
             plan_route(d, s, s)
 
 
+def eq1_edges_reference(g, f, weights, e_ref, z_min, z_range, climb):
+    """Independent twin of eq. (1): every edge costed from the definitions, one by one."""
+    a1, a2, a3 = weights
+    offsets = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+    e = np.nan_to_num(f.rough) / e_ref
+    q = np.maximum(f.z - z_min, 0.0) / z_range
+    w = np.full((g.size, 8), np.inf)
+    for u in range(g.size):
+        for n, (dr, dc) in enumerate(offsets):
+            v = g.nbr[u, n]
+            if v < 0:
+                continue
+            planar = np.hypot(dr * f.dy, dc * f.dx)
+            dist = np.hypot(planar, climb * (f.z[v] - f.z[u]))
+            w[u, n] = a1 * dist + a2 * planar * (e[u] + e[v]) / 2 + a3 * planar * (q[u] + q[v]) / 2
+    return w
+
+
 @pytest.mark.parametrize("climb", [0.0, 1.0, 2.5])
-def test_fast_edge_kernel_equals_generic_objectives(climb):
+def test_edge_kernel_equals_the_eq1_definitions(climb):
     rng = np.random.default_rng(5)
     valid = rng.random((30, 40)) > 0.2
     g = dense_graph(valid)
     f = CellFields(rng.uniform(0, 300, g.size), rng.uniform(0, 4, g.size), 12.0, 17.0)
     obj = eq1_objective((0.7, 1.3, 0.4), 2.0, 10.0, 250.0, climb_weight=climb)
-    np.testing.assert_allclose(obj.edge_weights(g, f), obj.edge_weights(g, f, fast=False), rtol=1e-12)
+    ref = eq1_edges_reference(g, f, (0.7, 1.3, 0.4), 2.0, 10.0, 250.0, climb)
+    np.testing.assert_allclose(edge_costs(obj, g, f).weights, ref, rtol=1e-12)
     # the dense graph matches the generic (sorted-key) construction
     g2 = grid_graph(*np.nonzero(valid))
     np.testing.assert_array_equal(g.nbr, g2.nbr)

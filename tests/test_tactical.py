@@ -10,7 +10,18 @@ from scipy.sparse.csgraph import dijkstra
 
 from uavnav.errors import InputError, NoPathError
 from uavnav.grid import GridSpec
-from uavnav.tactical import solver as T
+from uavnav.objectives import WeightedSum
+from uavnav.tactical.legs import make_legs
+from uavnav.tactical.objectives import (
+    LegDistanceObjective,
+    LengthObjective,
+    PlanContext,
+    RiskObjective,
+    cost_fields,
+    tactical_objective,
+)
+from uavnav.tactical.replan import Replanner
+from uavnav.tactical.solver import CostFields, bellman_residual, path_cost, solve
 
 MOVES = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if m != (0, 0, 0)])
 
@@ -24,7 +35,7 @@ def random_fields(shape, rng, frac=0.2):
     node = rng.uniform(0.0, 2.0, shape)
     node[rng.uniform(size=shape) < frac] = np.inf
     rate = rng.uniform(0.5, 2.0, shape)
-    return T.CostFields(node, rate)
+    return CostFields(node, rate)
 
 
 def dijkstra_cost_to_go(fields, cell, goal):
@@ -94,7 +105,7 @@ def test_dp_equals_dijkstra(seed):
     f = random_fields(shape, rng)
     goal = (2, 4, 5)
     f.node[goal] = 0.4
-    sol = T.solve(f, 3.0, goal)
+    sol = solve(f, 3.0, goal)
     ref = dijkstra_cost_to_go(f, 3.0, goal)
     J = sol.cost_to_go()
     assert sol.converged
@@ -105,7 +116,7 @@ def test_dp_equals_dijkstra(seed):
     start = tuple(np.argwhere(fin)[-1])
     cells = sol.path_from(start)
     assert tuple(cells[-1]) == goal
-    assert T.path_cost(f, 3.0, cells) == pytest.approx(J[start], rel=1e-12)
+    assert path_cost(f, 3.0, cells) == pytest.approx(J[start], rel=1e-12)
 
 
 def test_bellman_residual_below_tolerance():
@@ -113,13 +124,13 @@ def test_bellman_residual_below_tolerance():
     f = random_fields((4, 8, 8), rng)
     goal = (1, 1, 1)
     f.node[goal] = 0.1
-    det = T.solve(f, 2.0, goal)
-    assert T.bellman_residual(det) == pytest.approx(0.0, abs=1e-9)
+    det = solve(f, 2.0, goal)
+    assert bellman_residual(det) == pytest.approx(0.0, abs=1e-9)
     for alpha, slip in ((0.9, 0.0), (1.0, 0.2), (0.95, 0.1)):
-        sol = T.solve(f, 2.0, goal, alpha=alpha, slip=slip, tol=1e-7)
+        sol = solve(f, 2.0, goal, alpha=alpha, slip=slip, tol=1e-7)
         assert sol.converged
         # documented guarantee: residual <= alpha * tol
-        assert T.bellman_residual(sol) <= alpha * 1e-7 + 1e-12
+        assert bellman_residual(sol) <= alpha * 1e-7 + 1e-12
         # and the field is not the trivial one
         assert np.isfinite(sol.cost_to_go()[np.isfinite(f.node)]).all()
 
@@ -130,7 +141,7 @@ def test_discount_and_slip_match_numpy_twin(alpha, slip):
     f = random_fields((3, 6, 7), rng, frac=0.15)
     goal = (1, 2, 3)
     f.node[goal] = 0.2
-    sol = T.solve(f, 1.5, goal, alpha=alpha, slip=slip, tol=1e-11)
+    sol = solve(f, 1.5, goal, alpha=alpha, slip=slip, tol=1e-11)
     ref = numpy_value_iteration(f, 1.5, goal, alpha, slip, sol.crash_cost)
     J = sol.cost_to_go()
     fin = np.isfinite(ref)
@@ -144,9 +155,9 @@ def _corridor_problem():
     risk = np.full(shape, 0.1)
     risk[:, 5:, 5:35] = 0.95  # wall south of row 4, the straight line runs along row 4
     spec = spec_for(shape, cell=2.0)
-    ctx = T.PlanContext(risk, spec, np.full(shape[1:], 0.0))
-    obj = T.tactical_objective(threshold=0.8, k_r=1.0, k_l=1.0, k_h=0.0)
-    return ctx, obj.fields(ctx), (3, 4, 1), (3, 4, 38)
+    ctx = PlanContext(risk, spec, np.full(shape[1:], 0.0))
+    obj = tactical_objective(threshold=0.8, k_r=1.0, k_l=1.0, k_h=0.0)
+    return ctx, cost_fields(obj, ctx), (3, 4, 1), (3, 4, 38)
 
 
 def min_clearance(cells, blocked):
@@ -157,8 +168,8 @@ def min_clearance(cells, blocked):
 def test_slip_keeps_a_larger_distance_from_obstacles():
     ctx, f, start, goal = _corridor_problem()
     blocked = ~np.isfinite(f.node)
-    det = T.solve(f, 2.0, goal).path_from(start)
-    slip = T.solve(f, 2.0, goal, slip=0.2).path_from(start)
+    det = solve(f, 2.0, goal).path_from(start)
+    slip = solve(f, 2.0, goal, slip=0.2).path_from(start)
     c_det, c_slip = min_clearance(det, blocked), min_clearance(slip, blocked)
     assert c_det == 1.0  # the shortest path hugs the wall
     assert c_slip >= 2.0 > c_det
@@ -172,13 +183,13 @@ def test_cells_above_threshold_never_entered():
     risk[:, :, 10] = 0.99  # a wall with one gap
     risk[3, 10, 10] = 0.3
     spec = spec_for(shape)
-    ctx = T.PlanContext(risk, spec, np.zeros(shape[1:]))
+    ctx = PlanContext(risk, spec, np.zeros(shape[1:]))
     for thr in (0.8, 0.6):
-        f = T.tactical_objective(threshold=thr, k_h=0.0).fields(ctx)
+        f = cost_fields(tactical_objective(threshold=thr, k_h=0.0), ctx)
         start, goal = (3, 2, 2), (3, 17, 17)
         risk[start] = risk[goal] = 0.1
-        f = T.tactical_objective(threshold=thr, k_h=0.0).fields(ctx)
-        cells = T.solve(f, spec.cell, goal).path_from(start)
+        f = cost_fields(tactical_objective(threshold=thr, k_h=0.0), ctx)
+        cells = solve(f, spec.cell, goal).path_from(start)
         assert (risk[tuple(cells.T)] <= thr).all()
         assert [3, 10, 10] in cells.tolist()  # the only way through the wall
         steps = np.abs(np.diff(cells, axis=0))
@@ -191,15 +202,15 @@ def test_altitude_term_holds_preferred_height_over_flat_ground(per):
     spec = spec_for(shape, cell=5.0, z_bottom=100.0)
     ground = np.full(shape[1:], 100.0)  # flat terrain at 100 m AMSL
     risk = np.full(shape, 0.1)
-    ctx = T.PlanContext(risk, spec, ground)
+    ctx = PlanContext(risk, spec, ground)
     start, goal = (13, 2, 1), (13, 2, 58)  # 67.5 m above ground; preferred 32.5 m
-    f = T.tactical_objective(agl=32.5, k_h=0.5, per=per).fields(ctx)
-    cells = T.solve(f, spec.cell, goal).path_from(start)
+    f = cost_fields(tactical_objective(agl=32.5, k_h=0.5, per=per), ctx)
+    cells = solve(f, spec.cell, goal).path_from(start)
     hag = spec.z_centers()[cells[:, 0]] - 100.0
     mid = hag[len(hag) // 4: 3 * len(hag) // 4]
     assert np.all(np.abs(mid - 32.5) <= 0.5 * spec.cell)
-    flat = T.tactical_objective(agl=32.5, k_h=0.0, per=per).fields(ctx)
-    cells0 = T.solve(flat, spec.cell, goal).path_from(start)
+    flat = cost_fields(tactical_objective(agl=32.5, k_h=0.0, per=per), ctx)
+    cells0 = solve(flat, spec.cell, goal).path_from(start)
     assert np.all(cells0[:, 0] == 13)  # without the term the path stays at the start altitude
 
 
@@ -210,20 +221,20 @@ def test_warm_start_equals_cold_after_random_changes():
     risk = rng.uniform(0.0, 0.7, shape)
     goal = (2, 3, 4)
     risk[goal] = 0.1
-    ctx = T.PlanContext(risk, spec, np.zeros(shape[1:]))
-    obj = T.tactical_objective(k_h=0.0)
-    sol = T.solve(obj.fields(ctx), spec.cell, goal)
+    ctx = PlanContext(risk, spec, np.zeros(shape[1:]))
+    obj = tactical_objective(k_h=0.0)
+    sol = solve(cost_fields(obj, ctx), spec.cell, goal)
     for _ in range(4):
         r2 = ctx.risk.copy()
         box = tuple(slice(s, s + 3) for s in (rng.integers(0, 3), rng.integers(0, 11), rng.integers(0, 12)))
         r2[box] = rng.uniform(0.0, 1.0, r2[box].shape)  # rises, falls, new and removed obstacles
         if r2[goal] > 0.8:
             r2[goal] = 0.5
-        ctx = T.PlanContext(r2, spec, ctx.ground)
-        f2 = obj.fields(ctx)
-        cold = T.solve(f2, spec.cell, goal)
-        warm = T.solve(f2, spec.cell, goal, warm=sol)
-        inplace = T.solve(f2, spec.cell, goal, warm=sol, inplace=True, changed_box=box)
+        ctx = PlanContext(r2, spec, ctx.ground)
+        f2 = cost_fields(obj, ctx)
+        cold = solve(f2, spec.cell, goal)
+        warm = solve(f2, spec.cell, goal, warm=sol)
+        inplace = solve(f2, spec.cell, goal, warm=sol, inplace=True, changed_box=box)
         for w in (warm, inplace):
             a, b = w.cost_to_go(), cold.cost_to_go()
             assert np.array_equal(np.isfinite(a), np.isfinite(b))
@@ -250,8 +261,8 @@ def test_replanning_after_adding_an_obstacle_avoids_it():
     ground = np.full(shape[1:], 90.0)
     a = spec.index_to_world((4, 6, 1))
     b = spec.index_to_world((4, 6, 38))
-    legs = T.make_legs(spec, np.array([a, b]))
-    rp = T.Replanner(legs, lambda leg: T.tactical_objective(agl=28.0, k_h=0.2), ground)
+    legs = make_legs(spec, np.array([a, b]))
+    rp = Replanner(legs, lambda leg: tactical_objective(agl=28.0, k_h=0.2), ground)
     box = np.s_[2:7, 4:9, 20:23]  # a block across the straight path, half-way
     snaps = synthetic_snapshots(spec, risk0, box, [a, spec.index_to_world((4, 6, 8)),
                                                    spec.index_to_world((4, 6, 10))])
@@ -267,9 +278,9 @@ def test_replanning_after_adding_an_obstacle_avoids_it():
     assert tuple(ev.cells[0]) == (4, 6, 8) and tuple(ev.cells[-1]) == legs[0].goal_cell
     assert ev.diverge_cell[2] < 20  # the plan changes before the block
     # warm-started field equals a cold solve of the same map
-    ctx = T.PlanContext(snaps[1][1], spec, ground)
-    cold = T.solve(T.tactical_objective(agl=28.0, k_h=0.2).fields(ctx), spec.cell, legs[0].goal_cell)
-    assert T.path_cost(T.tactical_objective(agl=28.0, k_h=0.2).fields(ctx), spec.cell, ev.cells) == \
+    ctx = PlanContext(snaps[1][1], spec, ground)
+    cold = solve(cost_fields(tactical_objective(agl=28.0, k_h=0.2), ctx), spec.cell, legs[0].goal_cell)
+    assert path_cost(cost_fields(tactical_objective(agl=28.0, k_h=0.2), ctx), spec.cell, ev.cells) == \
         pytest.approx(cold.cost_to_go()[ev.start_cell], rel=1e-12)
     assert not events[2].changed  # nothing new in the third map
     assert events[2].latency_s >= 0 and ev.latency_s >= 0
@@ -280,22 +291,22 @@ def test_errors_goal_in_obstacle_no_path_negative_cost_outside():
     spec = spec_for(shape)
     risk = np.full(shape, 0.1)
     risk[2, 3, 3] = 0.9
-    ctx = T.PlanContext(risk, spec, np.zeros(shape[1:]))
-    f = T.tactical_objective(k_h=0.0).fields(ctx)
+    ctx = PlanContext(risk, spec, np.zeros(shape[1:]))
+    f = cost_fields(tactical_objective(k_h=0.0), ctx)
     with pytest.raises(NoPathError, match="obstacle"):
-        T.solve(f, spec.cell, (2, 3, 3))
+        solve(f, spec.cell, (2, 3, 3))
     enclosed = risk.copy()
     enclosed[:, :, 2] = 0.95  # a full wall
-    f2 = T.tactical_objective(k_h=0.0).fields(T.PlanContext(enclosed, spec, ctx.ground))
-    sol = T.solve(f2, spec.cell, (1, 1, 4))
+    f2 = cost_fields(tactical_objective(k_h=0.0), PlanContext(enclosed, spec, ctx.ground))
+    sol = solve(f2, spec.cell, (1, 1, 4))
     with pytest.raises(NoPathError, match="no safe path"):
         sol.path_from((1, 1, 0))
-    half = T.PlanContext(np.full(shape, 0.5), spec, ctx.ground)
+    half = PlanContext(np.full(shape, 0.5), spec, ctx.ground)
     with pytest.raises(InputError, match="k_e"):
-        T.solve(T.tactical_objective(k_h=0.0, k_e=200.0).fields(half), spec.cell, (0, 0, 0))
+        solve(cost_fields(tactical_objective(k_h=0.0, k_e=200.0), half), spec.cell, (0, 0, 0))
     far = np.array([[0.0, 0.0, 120.0], [10.0, 10.0, 120.0]])
     with pytest.raises(InputError, match="outside the risk map"):
-        T.make_legs(spec, far)
+        make_legs(spec, far)
 
 
 def test_legs_are_clipped_to_the_map_and_say_so():
@@ -304,7 +315,7 @@ def test_legs_are_clipped_to_the_map_and_say_so():
     inside = spec.index_to_world((1, 5, 5))
     outside = inside + np.array([500.0, 0.0, 0.0])
     high = inside + np.array([0.0, 30.0, 200.0])
-    legs = T.make_legs(spec, np.array([inside, outside, outside + [0, 1000.0, 0], high]))
+    legs = make_legs(spec, np.array([inside, outside, outside + [0, 1000.0, 0], high]))
     assert legs[0].start_cell == (1, 5, 5) and legs[0].goal_cell[2] == 9
     assert any("end clipped" in n for n in legs[0].notes)
     assert legs[1].start_cell[0] < 0 and "outside" in legs[1].notes[0]
@@ -317,12 +328,12 @@ def test_exploration_gain_attracts_the_path_to_unexplored_cells():
     risk = np.full(shape, 0.2)
     risk[:, 5, 3:18] = 0.95  # a long wall between two equal corridors
     risk[:, 6:, 3:18] = 0.5  # the southern corridor is unexplored (R = 0.5)
-    ctx = T.PlanContext(risk, spec, np.zeros(shape[1:]))
+    ctx = PlanContext(risk, spec, np.zeros(shape[1:]))
     start, goal = (1, 5, 1), (1, 5, 19)
     south = []
     for k_e in (0.0, 1.0):
-        f = T.tactical_objective(k_r=1.0, k_h=0.0, k_e=k_e).fields(ctx)
-        cells = T.solve(f, spec.cell, goal).path_from(start)
+        f = cost_fields(tactical_objective(k_r=1.0, k_h=0.0, k_e=k_e), ctx)
+        cells = solve(f, spec.cell, goal).path_from(start)
         south.append(np.mean(cells[:, 1] > 5))
     assert south[0] == 0.0 and south[1] > 0.5
 
@@ -332,12 +343,28 @@ def test_leg_distance_term_pulls_the_path_onto_the_strategic_leg():
     spec = spec_for(shape, cell=2.0)
     risk = np.full(shape, 0.1)
     risk[:5, :, 14:16] = 0.95  # a low wall: over it (on the leg) or higher (shorter in cost)
-    ctx = T.PlanContext(risk, spec, np.zeros(shape[1:]))
+    ctx = PlanContext(risk, spec, np.zeros(shape[1:]))
     a, b = spec.index_to_world((2, 2, 1)), spec.index_to_world((2, 2, 28))
     dist = []
     for k_t in (0.0, 2.0):
-        f = T.tactical_objective(k_h=0.0, k_t=k_t, leg=(a, b)).fields(ctx)
-        cells = T.solve(f, spec.cell, (2, 2, 28)).path_from((2, 2, 1))
-        d = T.LegDistanceObjective(a, b).value(ctx)[tuple(cells.T)]
+        f = cost_fields(tactical_objective(k_h=0.0, k_t=k_t, leg=(a, b)), ctx)
+        cells = solve(f, spec.cell, (2, 2, 28)).path_from((2, 2, 1))
+        d = LegDistanceObjective(a, b).value(ctx)[tuple(cells.T)]
         dist.append(d.mean())
     assert dist[1] < dist[0]
+
+
+def test_weighted_sum_keeps_hard_constraints_at_weight_zero():
+    """The shared WeightedSum: weights scale costs; a term's forbidden cells stay forbidden."""
+    shape = (2, 3, 4)
+    spec = spec_for(shape)
+    risk = np.full(shape, 0.3)
+    risk[1, 2, 3] = 0.9
+    ctx = PlanContext(risk, spec, np.zeros(shape[1:]))
+    f = cost_fields(WeightedSum([(0.0, RiskObjective(0.8)), (2.0, LengthObjective())]), ctx)
+    assert np.isposinf(f.node[1, 2, 3]) and np.isposinf(f.node).sum() == 1
+    assert np.all(f.node[np.isfinite(f.node)] == 0.0) and np.all(f.rate == 2.0)
+    g = cost_fields(WeightedSum([(4.0, RiskObjective(0.8)), (2.0, LengthObjective())]), ctx)
+    assert np.array_equal(np.isposinf(g.node), np.isposinf(f.node))
+    assert g.rate[0, 0, 0] == pytest.approx(4.0 * 0.3 + 2.0)
+    assert g.rate[1, 2, 3] == pytest.approx(4.0 * 0.9 + 2.0)

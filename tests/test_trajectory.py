@@ -1,10 +1,11 @@
-"""Specifications of the trajectory planner (uavnav.trajectory)."""
+"""Specifications of the trajectory planner (uavnav.tactical.trajectory)."""
 
 import numpy as np
 import pytest
 
 from uavnav.grid import GridSpec
-from uavnav.tactical import solver as T
+from uavnav.tactical.objectives import PlanContext, cost_fields, tactical_objective
+from uavnav.tactical.solver import solve
 from uavnav.tactical.trajectory import SafetyMap, discrete_curvature, fillet, shortcut, smooth_path
 
 
@@ -23,9 +24,9 @@ def l_shaped_world():
 
 
 def plan(spec, risk, start, goal, slip=0.0):
-    ctx = T.PlanContext(risk, spec, np.full(spec.shape[1:], np.nan))
-    f = T.tactical_objective(k_h=0.0).fields(ctx)
-    cells = T.solve(f, spec.cell, goal, slip=slip).path_from(start)
+    ctx = PlanContext(risk, spec, np.full(spec.shape[1:], np.nan))
+    f = cost_fields(tactical_objective(k_h=0.0), ctx)
+    cells = solve(f, spec.cell, goal, slip=slip).path_from(start)
     return spec.index_to_world(cells)
 
 

@@ -63,58 +63,86 @@ class Route:
         return np.column_stack([self.xy, self.alt_amsl])
 
 
+#: ``vertical_datum`` of every uavnav GeoJSON: altitudes are heights of the DEM's datum.
+VERTICAL_DATUM = "orthometric (DEM heights, metres AMSL)"
+
+
+def rounded(values, n: int = 3) -> list[float]:
+    """``values`` as a list of floats rounded to ``n`` decimals (GeoJSON properties)."""
+    return [round(float(v), n) for v in values]
+
+
+def path_feature(lon, lat, x, y, height=None, props: dict | None = None) -> dict:
+    """The ``kind = "path"`` LineString: WGS 84 positions (with ``height`` m, when given, as the
+    third coordinate) and the planning-CRS ``x``, ``y`` (metres) as properties, then ``props``."""
+    if height is None:
+        coords = [[round(float(a), 8), round(float(b), 8)] for a, b in zip(lon, lat, strict=True)]
+    else:
+        coords = [[round(float(a), 8), round(float(b), 8), round(float(h), 2)]
+                  for a, b, h in zip(lon, lat, height, strict=True)]
+    return {
+        "type": "Feature",
+        "geometry": {"type": "LineString", "coordinates": coords},
+        "properties": {"kind": "path", "x": rounded(x), "y": rounded(y), **(props or {})},
+    }
+
+
+def waypoint_features(lon, lat, xyz, props: list[dict] | None = None) -> list[dict]:
+    """The ``kind = "waypoint"`` Points, in order: index, x, y (planning CRS, m), alt_amsl_m
+    (m AMSL), then ``props[i]`` (the extra properties of waypoint i, when given)."""
+    feats = []
+    for i in range(len(xyz)):
+        p = {"kind": "waypoint", "index": i, "x": round(float(xyz[i][0]), 3), "y": round(float(xyz[i][1]), 3),
+             "alt_amsl_m": round(float(xyz[i][2]), 3)}
+        if props is not None and i < len(props):
+            p.update(props[i])
+        feats.append({
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": [round(float(lon[i]), 8), round(float(lat[i]), 8)]},
+            "properties": p,
+        })
+    return feats
+
+
+def feature_collection(crs: str, features: list[dict], props: dict) -> dict:
+    """A FeatureCollection whose properties start with ``crs`` and ``vertical_datum``."""
+    return {"type": "FeatureCollection",
+            "properties": {"crs": crs, "vertical_datum": VERTICAL_DATUM, **props},
+            "features": features}
+
+
+def write_geojson(path: str | os.PathLike, doc: dict) -> None:
+    """Write a GeoJSON dict atomically (indent 1, final newline)."""
+    with atomic_open(path, "w") as fh:
+        json.dump(doc, fh, indent=1)
+        fh.write("\n")
+
+
+def load_geojson(path: str | os.PathLike, what: str) -> dict:
+    """Read a JSON file; ``what`` names it in the :class:`InputError` when it is missing or bad."""
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except FileNotFoundError as exc:
+        raise InputError(f"{what} file not found: {path}") from exc
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read {what} {path}: {exc}") from exc
+
+
 def route_to_geojson(route: Route) -> dict:
     """Build the GeoJSON dict for ``route`` (see module docstring for the schema)."""
     feats = []
     if route.path_xy is not None and len(route.path_xy) >= 2:
         lon, lat = crs_to_lonlat(route.crs, route.path_xy[:, 0], route.path_xy[:, 1])
-        feats.append(
-            {
-                "type": "Feature",
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [
-                        [round(float(a), 8), round(float(b), 8)] for a, b in zip(lon, lat, strict=True)
-                    ],
-                },
-                "properties": {
-                    "kind": "path",
-                    "x": [round(float(v), 3) for v in route.path_xy[:, 0]],
-                    "y": [round(float(v), 3) for v in route.path_xy[:, 1]],
-                },
-            }
-        )
+        feats.append(path_feature(lon, lat, route.path_xy[:, 0], route.path_xy[:, 1]))
     lon, lat = crs_to_lonlat(route.crs, route.xy[:, 0], route.xy[:, 1])
-    for i in range(len(route.xy)):
-        props = {
-            "kind": "waypoint",
-            "index": i,
-            "x": round(float(route.xy[i, 0]), 3),
-            "y": round(float(route.xy[i, 1]), 3),
-            "alt_amsl_m": round(float(route.alt_amsl[i]), 3),
-        }
-        if i < len(route.waypoint_props):
-            props.update(route.waypoint_props[i])
-        feats.append(
-            {
-                "type": "Feature",
-                "geometry": {
-                    "type": "Point",
-                    "coordinates": [round(float(lon[i]), 8), round(float(lat[i]), 8)],
-                },
-                "properties": props,
-            }
-        )
-    props = {"crs": route.crs, "vertical_datum": "orthometric (DEM heights, metres AMSL)"}
-    props.update(route.props)
-    return {"type": "FeatureCollection", "properties": props, "features": feats}
+    feats += waypoint_features(lon, lat, route.xyz, route.waypoint_props)
+    return feature_collection(route.crs, feats, route.props)
 
 
 def write_route(path: str | os.PathLike, route: Route) -> None:
     """Write ``route`` as GeoJSON, atomically."""
-    with atomic_open(path, "w") as fh:
-        json.dump(route_to_geojson(route), fh, indent=1)
-        fh.write("\n")
+    write_geojson(path, route_to_geojson(route))
 
 
 def read_route(path: str | os.PathLike) -> Route:
@@ -125,13 +153,17 @@ def read_route(path: str | os.PathLike) -> Route:
     InputError
         If the file is missing, not JSON, or lacks the waypoint features / CRS.
     """
-    try:
-        with open(path) as fh:
-            doc = json.load(fh)
-    except FileNotFoundError as exc:
-        raise InputError(f"route file not found: {path}") from exc
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(f"cannot read route {path}: {exc}") from exc
+    return route_from_geojson(load_geojson(path, "route"), path)
+
+
+def route_from_geojson(doc: dict, path: str | os.PathLike = "<route>") -> Route:
+    """The :class:`Route` of a GeoJSON dict of the route schema (``path`` names it in errors).
+
+    Raises
+    ------
+    InputError
+        If the waypoint features or the CRS are missing, or there are fewer than two waypoints.
+    """
     try:
         crs = doc["properties"]["crs"]
         wps = [f for f in doc["features"] if f["properties"].get("kind") == "waypoint"]

@@ -1,10 +1,12 @@
 """Terrain cost of eq. (1), one objective per term, combined by a weighted sum.
 
-    C = a1 * c_d + a2 * c_e + a3 * c_h          (Sinopoli et al. 2001, eq. 1)
+    C = a1 * c_d + a2 * c_e + a3 * c_h          (Sinopoli et al. 2001, eq. 1; docs/method.md §1)
 
-Each objective turns the cells of a level (:class:`CellFields`) and their 8-neighbour
-edges into non-negative edge costs, all in *equivalent metres* so the weights are
-dimensionless:
+Each term is an :class:`uavnav.objectives.Objective` evaluated on one level of the terrain
+model (:class:`LevelContext`: an 8-connected :class:`GridGraph` and its :class:`CellFields`);
+the terms are combined by the shared :class:`uavnav.objectives.WeightedSum` and
+:func:`edge_costs` turns the sums into the (K, 8) edge weights the search reads. All costs
+are in *equivalent metres* so the weights are dimensionless:
 
 * :class:`Distance` ``c_d``: length travelled between cell centres, metres, with the
   climb included: ``sqrt(L**2 + (k * dz)**2)`` (``k`` = climb weight, 1 = true 3D length).
@@ -14,20 +16,27 @@ dimensionless:
 * :class:`Altitude` ``c_h``: ``L * mean(q_u, q_v)`` with ``q = max(0, z - z_min) / (z_max - z_min)``,
   so a metre over the highest terrain costs one metre more than over the lowest.
 
-:class:`WeightedSum` gives the (K, 8) edge weights and a lower bound of the cost per
-planar metre (for the A* heuristic); the search sees nothing else. With climb weight 0
-an edge costs ``L * (C_u + C_v) / 2`` with the per-cell cost ``C = a1 + a2 e/e_ref + a3 q``,
-exactly the model of scikit-image's ``MCP_Geometric``.
+Components a term returns on a :class:`LevelContext` (summed by the weighted sum):
+
+* ``"length"`` (0-d): cost per planar metre, the same everywhere;
+* ``"rate"`` (K,): per-cell cost per planar metre, an edge costs ``L * (rate_u + rate_v) / 2``;
+* ``"edge"`` (K, 8): explicit edge costs (in :data:`OFFSETS` order);
+* ``"rate_bound"`` (0-d): a lower bound of the term's cost per planar metre (A* heuristic).
+
+An edge then costs ``length * L + edge + L * (rate_u + rate_v) / 2``. With climb weight 0
+that is ``L * (C_u + C_v) / 2`` with the per-cell cost ``C = a1 + a2 e/e_ref + a3 q``,
+exactly the model of scikit-image's ``MCP_Geometric`` (:attr:`EdgeCosts.cell_rate`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 
-from uavnav.errors import InputError
+from uavnav.errors import ConfigError
+from uavnav.objectives import Objective, WeightedSum
+from uavnav.strategic._edges import _distance_edges, _edge_weights
 from uavnav.strategic.graphsearch import OFFSETS, GridGraph
 
 
@@ -51,27 +60,17 @@ class CellFields:
     dy: float
 
 
-def _planar(fields: CellFields) -> np.ndarray:
-    return np.hypot(OFFSETS[:, 0] * fields.dy, OFFSETS[:, 1] * fields.dx)  # (8,)
+@dataclass(frozen=True)
+class LevelContext:
+    """What the strategic objectives look at: one level's graph and its cell attributes."""
 
+    graph: GridGraph
+    fields: CellFields
 
-def _pairs(graph: GridGraph, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    nb = graph.nbr
-    return a[:, None], a[np.where(nb >= 0, nb, 0)]
-
-
-class Objective:
-    """One cost term: edge costs (equivalent metres) and their lower bound per planar metre."""
-
-    def edge_costs(self, graph: GridGraph, fields: CellFields) -> np.ndarray:
-        raise NotImplementedError
-
-    def cell_rate(self, fields: CellFields) -> np.ndarray | None:
-        """Per-cell cost per planar metre if the term has that form, else None."""
-        return None
-
-    def rate_bound(self) -> float:
-        return 0.0
+    @property
+    def planar(self) -> np.ndarray:
+        """(8,) planar length (metres) of the edge to each neighbour in :data:`OFFSETS` order."""
+        return np.hypot(OFFSETS[:, 0] * self.fields.dy, OFFSETS[:, 1] * self.fields.dx)
 
 
 class Distance(Objective):
@@ -80,35 +79,24 @@ class Distance(Objective):
     def __init__(self, climb_weight: float = 1.0):
         self.k = float(climb_weight)
 
-    def edge_costs(self, graph, fields):
-        planar = _planar(fields)[None, :]
+    def evaluate(self, ctx: LevelContext) -> dict[str, np.ndarray]:
         if self.k == 0.0:
-            return np.broadcast_to(planar, graph.nbr.shape).astype(np.float64)
-        zu, zv = _pairs(graph, fields.z.astype(np.float64))
-        return np.sqrt(planar**2 + (self.k * (zv - zu)) ** 2)
-
-    def cell_rate(self, fields):
-        return np.ones(len(fields.z)) if self.k == 0.0 else None
-
-    def rate_bound(self):
-        return 1.0
+            return {"length": np.float64(1.0), "rate_bound": np.float64(1.0)}
+        z = np.asarray(ctx.fields.z, np.float64)
+        return {"edge": _distance_edges(ctx.graph.nbr, z, ctx.planar, self.k), "rate_bound": np.float64(1.0)}
 
 
-class _CellTerm(Objective):
-    """Terms of the form L * (q_u + q_v) / 2 with a per-cell, per-metre value q >= 0."""
+class _PlanarRateTerm(Objective):
+    """Terms of the form ``L * (q_u + q_v) / 2`` with a per-cell, per-metre value ``q >= 0``."""
 
-    def q(self, fields: CellFields) -> np.ndarray:
+    def q(self, fields: CellFields) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def edge_costs(self, graph, fields):
-        qu, qv = _pairs(graph, self.q(fields))
-        return _planar(fields)[None, :] * 0.5 * (qu + qv)
-
-    def cell_rate(self, fields):
-        return self.q(fields)
+    def evaluate(self, ctx: LevelContext) -> dict[str, np.ndarray]:
+        return {"rate": self.q(ctx.fields)}
 
 
-class Roughness(_CellTerm):
+class Roughness(_PlanarRateTerm):
     """``c_e``: roughness per metre relative to ``e_ref`` (metres RMS)."""
 
     def __init__(self, e_ref: float):
@@ -118,7 +106,7 @@ class Roughness(_CellTerm):
         return np.nan_to_num(fields.rough.astype(np.float64), nan=0.0) / self.e_ref
 
 
-class Altitude(_CellTerm):
+class Altitude(_PlanarRateTerm):
     """``c_h``: terrain altitude per metre, 0 at ``z_min`` and 1 at ``z_min + z_range``."""
 
     def __init__(self, z_min: float, z_range: float):
@@ -129,93 +117,66 @@ class Altitude(_CellTerm):
         return np.maximum(fields.z.astype(np.float64) - self.z_min, 0.0) / self.z_range
 
 
-@nb.njit(cache=True)
-def _eq1_edges(nbr, q, z, planar, a1, k):
-    """w[u, n] = a1 sqrt(L^2 + (k dz)^2) + L (q_u + q_v) / 2 (inf where no neighbour)."""
-    kn = nbr.shape[0]
-    w = np.empty((kn, 8), np.float64)
-    for u in range(kn):
-        for n in range(8):
-            v = nbr[u, n]
-            if v < 0:
-                w[u, n] = np.inf
-                continue
-            pl = planar[n]
-            d = pl
-            if k != 0.0:
-                dz = k * (z[v] - z[u])
-                d = np.sqrt(pl * pl + dz * dz)
-            w[u, n] = a1 * d + pl * 0.5 * (q[u] + q[v])
-    return w
+@dataclass
+class EdgeCosts:
+    """What the search reads of an objective on one level.
+
+    Attributes
+    ----------
+    weights : ndarray (K, 8) float64
+        Edge costs (equivalent metres), ``inf`` where there is no neighbour.
+    rate_bound : float
+        Lower bound of the cost per metre of planar travel (admissible A* heuristic rate).
+    cell_rate : ndarray (K,) or None
+        Per-cell cost per planar metre ``C`` when every edge costs ``L (C_u + C_v) / 2``
+        (no term gave explicit edge costs, e.g. climb weight 0), else None.
+    """
+
+    weights: np.ndarray
+    rate_bound: float
+    cell_rate: np.ndarray | None
 
 
-class WeightedSum:
-    """``sum_i a_i * objective_i``: the combined edge weights the search minimises."""
-
-    def __init__(self, terms: list[tuple[float, Objective]]):
-        for a, _ in terms:
-            if not np.isfinite(a) or a < 0:
-                raise InputError(f"cost weights must be finite and >= 0, got {a}")
-        if not any(a > 0 for a, _ in terms):
-            raise InputError("at least one cost weight must be > 0")
-        self.terms = [(float(a), o) for a, o in terms if a > 0]
-
-    def edge_weights(self, graph: GridGraph, fields: CellFields, fast: bool = True) -> np.ndarray:
-        """(K, 8) float64 edge costs, ``inf`` where there is no neighbour.
-
-        With ``fast`` (default) the eq. (1) terms are evaluated by one numba kernel; any
-        other objective goes through the generic vectorised path (the same sums).
-        """
-        dist = [(a, o) for a, o in self.terms if isinstance(o, Distance)]
-        if fast and all(isinstance(o, (Distance, _CellTerm)) for _, o in self.terms) and len(dist) <= 1:
-            q = np.zeros(len(fields.z))
-            for a, o in self.terms:
-                if isinstance(o, _CellTerm):
-                    q += a * o.q(fields)
-            a1, k = (dist[0][0], dist[0][1].k) if dist else (0.0, 0.0)
-            return _eq1_edges(graph.nbr, q, np.asarray(fields.z, np.float64), _planar(fields), a1, k)
-        # Terms of the form L (q_u + q_v) / 2 are summed per cell first (same sum, fewer
-        # (K, 8) temporaries: the coarse grids have ~250k cells).
-        cell = [(a, o) for a, o in self.terms if isinstance(o, _CellTerm)]
-        w = np.zeros(graph.nbr.shape, np.float64)
-        if cell:
-            q = sum(a * o.q(fields) for a, o in cell)
-            np.take(q, np.maximum(graph.nbr, 0), out=w, mode="clip")  # unbuffered
-            w += q[:, None]
-            w *= 0.5 * _planar(fields)[None, :]
-        for a, o in self.terms:
-            if isinstance(o, Distance) and o.k == 0.0:
-                w += a * _planar(fields)[None, :]
-            elif not isinstance(o, _CellTerm):
-                w += a * o.edge_costs(graph, fields)
-        w[graph.nbr < 0] = np.inf
-        return w
-
-    def rate_bound(self) -> float:
-        """Lower bound of the cost per metre of planar travel (admissible A* heuristic rate)."""
-        return sum(a * o.rate_bound() for a, o in self.terms)
-
-    def cell_cost(self, fields: CellFields) -> np.ndarray:
-        """Per-cell cost per planar metre ``C`` (for MCP-style comparisons); needs climb weight 0."""
-        out = np.zeros(len(fields.z))
-        for a, o in self.terms:
-            r = o.cell_rate(fields)
-            if r is None:
-                raise ValueError(f"{type(o).__name__} has no per-cell form (set climb weight 0)")
-            out += a * r
-        return out
+def edge_costs(objective: Objective, graph: GridGraph, fields: CellFields) -> EdgeCosts:
+    """Evaluate ``objective`` on a level and assemble its edge weights (see module docstring)."""
+    ctx = LevelContext(graph, fields)
+    sums = objective.evaluate(ctx)
+    unknown = set(sums) - {"length", "rate", "edge", "rate_bound"}
+    if unknown:
+        raise ValueError(f"components {sorted(unknown)} have no meaning for the strategic planner")
+    length = float(sums.get("length", 0.0))
+    rate = sums.get("rate")
+    rate = np.zeros(graph.size) if rate is None else rate
+    edge = sums.get("edge")
+    out = edge if edge is not None else np.empty(graph.nbr.shape, np.float64)
+    w = _edge_weights(graph.nbr, length, rate, out, edge is not None, ctx.planar, out)
+    cell_rate = None if edge is not None else length + rate
+    return EdgeCosts(w, float(sums.get("rate_bound", 0.0)), cell_rate)
 
 
 def eq1_objective(weights: tuple[float, float, float], e_ref: float, z_min: float, z_range: float,
                   climb_weight: float = 1.0) -> WeightedSum:
-    """The cost of eq. (1) with weights (a1, a2, a3) and the normalisations of this module."""
+    """The cost of eq. (1) with weights (a1, a2, a3) and the normalisations of this module.
+
+    Terms of weight 0 are left out (eq. (1) has no hard constraints).
+
+    Raises
+    ------
+    ConfigError
+        ``weights`` not three finite values >= 0 with one > 0, or ``climb_weight`` < 0.
+    """
     if len(weights) != 3:
-        raise InputError(f"--weights needs three values a1,a2,a3, got {len(weights)}")
+        raise ConfigError("weights", f"needs three values a1,a2,a3, got {len(weights)}")
+    for a in weights:
+        if not np.isfinite(a) or a < 0:
+            raise ConfigError("weights", f"cost weights must be finite and >= 0, got {a}")
+    if not any(a > 0 for a in weights):
+        raise ConfigError("weights", "at least one cost weight must be > 0")
     if not np.isfinite(climb_weight) or climb_weight < 0:
-        raise InputError(f"climb weight must be >= 0, got {climb_weight}")
+        raise ConfigError("climb_weight", f"must be >= 0, got {climb_weight}")
     a1, a2, a3 = weights
-    return WeightedSum([(a1, Distance(climb_weight)), (a2, Roughness(e_ref)),
-                        (a3, Altitude(z_min, z_range))])
+    terms = [(a1, Distance(climb_weight)), (a2, Roughness(e_ref)), (a3, Altitude(z_min, z_range))]
+    return WeightedSum([(a, t) for a, t in terms if a > 0])
 
 
 def path_cost(w: np.ndarray, graph: GridGraph, nodes: np.ndarray) -> float:

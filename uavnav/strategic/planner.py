@@ -1,4 +1,4 @@
-"""The strategic planner (paper §3): coarse-to-fine least-cost route over a DEM.
+"""The strategic planner (paper §3, docs/method.md §1): coarse-to-fine least-cost route over a DEM.
 
 Pipeline (one function per step, the per-level solver plugged into one driver):
 
@@ -28,12 +28,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uavnav.errors import InputError, NoPathError
+from uavnav.errors import ConfigError, InputError, NoPathError
 from uavnav.io.dem import Dem
 from uavnav.io.route import Route
+from uavnav.objectives import Objective
 from uavnav.strategic import wavelets as wv
 from uavnav.strategic.graphsearch import GridGraph, dense_graph, grid_graph, shortest_path
-from uavnav.strategic.objectives import CellFields, WeightedSum, eq1_objective, path_cost
+from uavnav.strategic.objectives import CellFields, edge_costs, eq1_objective, path_cost
 
 DEFAULT_WEIGHTS = (1.0, 0.5, 0.5)
 
@@ -75,7 +76,7 @@ class TerrainModel:
         # Roughness scale R >= L: |f - P_R f| keeps the term alive when planning at full resolution.
         self.R = max(self.L, 2) if rough_level is None else int(rough_level)
         if self.R < self.L:
-            raise InputError(f"roughness level {self.R} must be >= the planning level {self.L}")
+            raise ConfigError("rough_level", f"{self.R} must be >= the planning level {self.L}")
         b = 2**self.R
         self.tile = max(b, -(-tile // b) * b)
         self.halo = wv.halo(self.R)
@@ -201,7 +202,14 @@ class TerrainModel:
 # --- planning -----------------------------------------------------------------------------
 
 @dataclass
-class LevelResult:
+class LevelPath:
+    """The least-cost path found on one level: cells (rows, cols) of that level, start to goal.
+
+    ``cost`` is in equivalent metres (eq. 1); ``cells`` the size of the searched graph,
+    ``expanded`` the nodes the search settled; ``lifted_cost`` the cost, on this level, of
+    the coarser level's path lifted to it (None on the coarse level).
+    """
+
     level: int
     rows: np.ndarray
     cols: np.ndarray
@@ -218,7 +226,7 @@ class Plan:
     route: Route
     path_xy: np.ndarray
     coarse_xy: np.ndarray
-    levels: list[LevelResult]
+    levels: list[LevelPath]
     legs: list[dict]
     stats: dict = field(default_factory=dict)
 
@@ -227,11 +235,11 @@ def _fields(z, rough, dx, dy) -> CellFields:
     return CellFields(np.asarray(z, np.float64), np.asarray(rough, np.float64), dx, dy)
 
 
-def _search_level(graph: GridGraph, fields: CellFields, objective: WeightedSum, s: int, g: int,
+def _search_level(graph: GridGraph, fields: CellFields, objective: Objective, s: int, g: int,
                   algorithm: str):
-    w = objective.edge_weights(graph, fields)
-    res = shortest_path(graph, w, s, g, algorithm, fields.dx, fields.dy, objective.rate_bound())
-    return res, w
+    costs = edge_costs(objective, graph, fields)
+    res = shortest_path(graph, costs.weights, s, g, algorithm, fields.dx, fields.dy, costs.rate_bound)
+    return res, costs.weights
 
 
 def lift_path(rows: np.ndarray, cols: np.ndarray, start_rc, goal_rc) -> tuple[np.ndarray, np.ndarray]:
@@ -260,9 +268,9 @@ def corridor_cells(rows: np.ndarray, cols: np.ndarray, radius: int, shape: tuple
     return key // shape[1], key % shape[1]
 
 
-def refine(model: TerrainModel, objective: WeightedSum, coarse: LevelResult, start_rc0, goal_rc0,
+def refine(model: TerrainModel, objective: Objective, coarse: LevelPath, start_rc0, goal_rc0,
            refine_to: int, corridor: int, algorithm: str, dx: float, dy: float,
-           max_cells: int = 30_000_000) -> list[LevelResult]:
+           max_cells: int = 30_000_000) -> list[LevelPath]:
     """Project the path level by level down to ``refine_to``, re-planning inside corridors.
 
     ``start_rc0``/``goal_rc0`` are the DEM (level-0) cells of the endpoints. Each level's
@@ -308,7 +316,7 @@ def refine(model: TerrainModel, objective: WeightedSum, coarse: LevelResult, sta
         li = graph.index(lr, lc)
         if np.all(li >= 0):
             lifted = path_cost(w, graph, li)
-        cur = LevelResult(j, graph.rows[res.nodes], graph.cols[res.nodes], res.cost, graph.size,
+        cur = LevelPath(j, graph.rows[res.nodes], graph.cols[res.nodes], res.cost, graph.size,
                           res.expanded, lifted)
         out.append(cur)
         del graph, w, fields
@@ -409,25 +417,30 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
 
     Raises
     ------
-    InputError, NoPathError
+    ConfigError
+        A bad setting (``field`` names the parameter).
+    InputError
+        Start or goal outside the DEM, on nodata, or in one cell.
+    NoPathError
+        No path between start and goal.
     """
     t0 = time.perf_counter()
     h, w = dem.shape
     if algorithm not in ("astar", "dijkstra"):
-        raise InputError(f"--algorithm must be astar or dijkstra, got {algorithm!r}")
+        raise ConfigError("algorithm", f"must be astar or dijkstra, got {algorithm!r}")
     if agl < 0 or not np.isfinite(agl):
-        raise InputError(f"--agl must be >= 0 metres, got {agl}")
+        raise ConfigError("agl", f"must be >= 0 metres, got {agl}")
     L = default_level(h, w) if level is None else int(level)
     lmax = max(0, int(math.floor(math.log2(max(min(h, w), 1)))) - 1)
     if not 0 <= L <= max(lmax, 0):
-        raise InputError(f"--level {L} is out of range 0..{lmax} for a {w}x{h} raster")
-    for name, v in (("--refine-to", refine_to), ("--corridor", corridor)):
+        raise ConfigError("level", f"{L} is out of range 0..{lmax} for a {w}x{h} raster")
+    for name, v in (("refine_to", refine_to), ("corridor", corridor)):
         if v < 0:
-            raise InputError(f"{name} must be >= 0, got {v}")
+            raise ConfigError(name, f"must be >= 0, got {v}")
     if not max_spacing > 0:
-        raise InputError(f"--max-spacing must be > 0 metres, got {max_spacing}")
+        raise ConfigError("max_spacing", f"must be > 0 metres, got {max_spacing}")
     if simplify is not None and not simplify >= 0:
-        raise InputError(f"--simplify must be >= 0 metres, got {simplify}")
+        raise ConfigError("simplify", f"must be >= 0 metres, got {simplify}")
     refine_to = min(refine_to, L)  # refining "to" a level coarser than L means no refinement
     # endpoints: DEM cells
     ends = []
@@ -458,7 +471,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     s = int(graph.index([s_rc[0]], [s_rc[1]])[0])
     g = int(graph.index([g_rc[0]], [g_rc[1]])[0])
     res, _ = _search_level(graph, fields, objective, s, g, algorithm)
-    cres = LevelResult(L, graph.rows[res.nodes], graph.cols[res.nodes], res.cost, graph.size, res.expanded)
+    cres = LevelPath(L, graph.rows[res.nodes], graph.cols[res.nodes], res.cost, graph.size, res.expanded)
     del graph, fields, valid
     t_search = time.perf_counter()
     levels = refine(model, objective, cres, ends[0], ends[1], refine_to, corridor, algorithm, dem.dx, dem.dy)
@@ -470,7 +483,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     model.release()
     t_refine = time.perf_counter()
 
-    def centres(lr: LevelResult) -> np.ndarray:
+    def centres(lr: LevelPath) -> np.ndarray:
         bb = 2**lr.level
         x, y = dem.rowcol_to_xy((lr.rows + 0.5) * bb, (lr.cols + 0.5) * bb)
         return np.column_stack([x, y])

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from uavnav.errors import InputError
+from uavnav.errors import ConfigError
 from uavnav.grid import GridSpec
 
 
@@ -316,10 +316,10 @@ def smooth_path(points: np.ndarray, sm: SafetyMap, *, min_turn_radius: float = 1
     shortcut works between them, with ``range_maps[n]`` (e.g. each leg's cost fields) for the
     n-th stretch when given, else ``sm``.
     """
-    if cruise_speed <= 0 or max_accel <= 0 or dt <= 0:
-        raise InputError("cruise speed, acceleration and time step must be > 0")
-    if min_turn_radius <= 0:
-        raise InputError("the minimum turn radius must be > 0")
+    for name, v in (("cruise_speed", cruise_speed), ("max_accel", max_accel), ("dt", dt),
+                    ("min_turn_radius", min_turn_radius)):
+        if not v > 0:
+            raise ConfigError(name, f"must be > 0, got {v}")
     pts = np.asarray(points, float)
     bounds = sorted({0, len(pts) - 1, *(int(k) for k in (keep or []))})
     idx = [0]
