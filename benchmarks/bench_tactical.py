@@ -151,22 +151,18 @@ def bench_slip(shape, seed, p=0.1):
 
 def bench_samples(out_dir, truth_path):
     """Safety of ``OUT/local.geojson`` (from ``make pipeline``) against the simulator's truth."""
-    import json
     from pathlib import Path
 
     from scipy.ndimage import distance_transform_edt
 
-    from uavnav.grid import read_riskmap
+    from uavnav.io.localpath import read_local_geojson
     from uavnav.sim.truth import Truth
 
     out = Path(out_dir)
-    data = read_riskmap(out / "riskmap.tif")
-    spec = data.spec
-    doc = json.loads((out / "local.geojson").read_text())
-    path = next(f for f in doc["features"] if f["properties"]["kind"] == "path")["properties"]
-    xyz = np.column_stack([path["x"], path["y"], path["alt_amsl_m"]])
-    cells = next(f for f in doc["features"] if f["properties"]["kind"] == "cells")["properties"]
-    kij_cells = np.column_stack([cells["k"], cells["i"], cells["j"]])
+    local = read_local_geojson(out / "local.geojson")
+    spec = local.spec
+    xyz = local.xyz
+    kij_cells = local.cells
     truth = Truth.load(truth_path)
     terrain, obstacle = truth.occupancy(spec, supersample=4)
     occupied = (terrain + obstacle) > 0.0  # any part of the cell truly occupied
@@ -185,12 +181,12 @@ def bench_samples(out_dir, truth_path):
     start, goal = tuple(kij_cells[0]), tuple(kij_cells[-1])
     sol = solve(fields, spec.cell, goal)
     legs_len = sol.cost_to_go()[start]
-    print(f"samples ({out}): trajectory {doc['properties']['summary']['length_m']:.1f} m through "
+    print(f"samples ({out}): trajectory {local.summary['length_m']:.1f} m through "
           f"{inside.sum()} samples inside the map; truly occupied cells crossed: {int(hit.sum())} "
           f"samples in {len({tuple(v) for v in kij[inside][hit]})} cells; min clearance to truly occupied "
-          f"cells {c:.1f} m (planner reported {doc['properties']['summary']['min_clearance_m']} m to "
+          f"cells {c:.1f} m (planner reported {local.summary['min_clearance_m']} m to "
           f"cells above its threshold); shortest safe path with the truth (start to goal cell, "
-          f"26-connected) {legs_len:.1f} m, ratio {doc['properties']['summary']['length_m'] / legs_len:.3f}")
+          f"26-connected) {legs_len:.1f} m, ratio {local.summary['length_m'] / legs_len:.3f}")
 
 
 def main():

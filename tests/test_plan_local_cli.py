@@ -201,3 +201,106 @@ def test_outputs_are_all_or_nothing(tmp_path):
     assert (tmp_path / "local.csv").read_text() == "OLD"  # the old output is untouched
     assert not (tmp_path / "local.png").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+# --- the library function, called directly ----------------------------------------------------
+
+
+def test_plan_local_library_result_and_outputs_read_back(tmp_path):
+    from uavnav.io.localpath import read_local_csv, read_local_geojson
+    from uavnav.tactical.local_plan import LocalPlanConfig, plan_local
+
+    spec, risk = make_world(tmp_path)
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 55), (5, 55)])
+    notes = []
+    config = LocalPlanConfig(min_turn_radius=8.0, geoid_offset=-32.0)
+    res = plan_local(tmp_path / "riskmap.tif", route, config, output=tmp_path / "local.geojson",
+                     csv_path=tmp_path / "local.csv", log=notes.append)
+    assert notes == []  # nothing clipped, nothing transformed
+    assert res.summary["legs_planned"] == [0, 1] and len(res.plans) == 2 and not res.replans
+    assert res.max_risk <= 0.8 and res.min_clearance > 0 and res.agl == 40.0
+    assert (risk[tuple(res.cells.T)] <= 0.8).all()
+    back = read_local_geojson(tmp_path / "local.geojson")
+    assert back.spec == spec and back.geoid_offset == -32.0 and back.summary == res.summary
+    np.testing.assert_allclose(back.xyz, res.trajectory.xyz, atol=1e-3)
+    np.testing.assert_allclose(back.vertices, res.trajectory.vertices, atol=1e-3)
+    np.testing.assert_array_equal(back.cells, res.cells)
+    assert back.stops == list(res.trajectory.stops)
+    doc = json.loads((tmp_path / "local.geojson").read_text())
+    path = next(f for f in doc["features"] if f["properties"]["kind"] == "path")
+    heights = np.array(path["geometry"]["coordinates"])[:, 2]  # ellipsoidal = AMSL + N
+    np.testing.assert_allclose(heights, res.trajectory.xyz[:, 2] - 32.0, atol=0.01)
+    table = read_local_csv(tmp_path / "local.csv")
+    np.testing.assert_allclose(table["t"], res.trajectory.t, atol=1e-3)
+    np.testing.assert_allclose(table["speed"], res.trajectory.speed, atol=1e-3)
+    np.testing.assert_array_equal(table["z"], table["alt"])
+
+
+def test_plan_local_library_failures_leave_existing_outputs_byte_identical(tmp_path):
+    from uavnav.errors import NoPathError
+    from uavnav.tactical.local_plan import plan_local
+
+    spec, _ = make_world(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    old = {"local.geojson": b'{"old": 1}\n', "local.csv": b"t,x\n0,1\n", "local.plan": b"{}",
+           "local.png": b"PNG"}
+    for name, data in old.items():
+        (out / name).write_bytes(data)
+    targets = dict(output=out / "local.geojson", csv_path=out / "local.csv", qgc_plan=out / "local.plan",
+                   png=out / "local.png")
+
+    def unchanged():
+        return sorted(p.name for p in out.iterdir()) == sorted(old) and all(
+            (out / name).read_bytes() == data for name, data in old.items())
+
+    # planning fails: the goal lies inside the building
+    inside = write_test_route(tmp_path, spec, [(20, 4), (20, 30)], alt=110.0, name="inside.geojson")
+    with pytest.raises(NoPathError, match="inside an obstacle"):
+        plan_local(tmp_path / "riskmap.tif", inside, **targets)
+    assert unchanged()
+    # writing fails after the first outputs were written to temporaries: a directory in the way
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
+    (tmp_path / "blocker").write_text("a file where a directory should be")
+    with pytest.raises(OSError):
+        plan_local(tmp_path / "riskmap.tif", route, **{**targets, "png": tmp_path / "blocker" / "local.png"})
+    assert unchanged()
+
+
+def test_plan_local_library_refuses_an_output_equal_to_an_input(tmp_path):
+    from uavnav.errors import InputError
+    from uavnav.tactical.local_plan import plan_local
+
+    spec, _ = make_world(tmp_path)
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    for target in (dict(output=route), dict(csv_path=tmp_path / "riskmap_prior.tif"),
+                   dict(output=tmp_path / "local.geojson", png=tmp_path / "riskmap.tif")):
+        with pytest.raises(InputError, match="would overwrite the input"):
+            plan_local(tmp_path / "riskmap.tif", route, **target)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+@pytest.mark.parametrize("settings,field", [
+    (dict(slip=1.5), "slip"), (dict(k_r=-1.0), "k_r"), (dict(cruise_speed=0.0), "cruise_speed"),
+    (dict(discount=0.0), "discount"), (dict(risk_threshold=1.2), "risk_threshold"), (dict(agl=-3.0), "agl"),
+    (dict(cost_form="edge"), "cost_form"), (dict(dt=float("nan")), "dt"),
+])
+def test_local_plan_config_errors_name_the_field(settings, field):
+    from uavnav.errors import ConfigError
+    from uavnav.tactical.local_plan import LocalPlanConfig
+
+    with pytest.raises(ConfigError) as info:
+        LocalPlanConfig(**settings)
+    assert info.value.field == field
+
+
+def test_plan_local_library_bad_start_names_the_field(tmp_path):
+    from uavnav.errors import ConfigError
+    from uavnav.tactical.local_plan import plan_local
+
+    spec, _ = make_world(tmp_path, building=False)
+    route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
+    with pytest.raises(ConfigError) as info:
+        plan_local(tmp_path / "riskmap.tif", route, start=(1.0, 2.0, 3.0, 4.0))
+    assert info.value.field == "start"

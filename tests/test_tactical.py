@@ -356,11 +356,8 @@ def test_leg_distance_term_pulls_the_path_onto_the_strategic_leg():
 
 def test_weighted_sum_keeps_hard_constraints_at_weight_zero():
     """The shared WeightedSum: weights scale costs; a term's forbidden cells stay forbidden."""
-    shape = (2, 3, 4)
-    spec = spec_for(shape)
-    risk = np.full(shape, 0.3)
-    risk[1, 2, 3] = 0.9
-    ctx = PlanContext(risk, spec, np.zeros(shape[1:]))
+    risk = np.where(np.arange(24).reshape(2, 3, 4) == 23, 0.9, 0.3)  # the last cell above 0.8
+    ctx = PlanContext(risk, spec_for(risk.shape), np.zeros(risk.shape[1:]))
     f = cost_fields(WeightedSum([(0.0, RiskObjective(0.8)), (2.0, LengthObjective())]), ctx)
     assert np.isposinf(f.node[1, 2, 3]) and np.isposinf(f.node).sum() == 1
     assert np.all(f.node[np.isfinite(f.node)] == 0.0) and np.all(f.rate == 2.0)

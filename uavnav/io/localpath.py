@@ -148,6 +148,18 @@ def write_local_geojson(path: str | os.PathLike, lp: LocalPath) -> None:
     write_geojson(path, local_path_to_geojson(lp))
 
 
+def write_local_csv(path: str | os.PathLike, lp: LocalPath) -> None:
+    """Write ``local.csv`` (columns :data:`CSV_COLUMNS`) atomically."""
+    lon, lat = lp.lonlat(lp.xyz)
+    with atomic_open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        for n in range(len(lp.t)):
+            w.writerow([f"{lp.t[n]:.3f}", f"{lp.xyz[n, 0]:.3f}", f"{lp.xyz[n, 1]:.3f}",
+                        f"{lp.xyz[n, 2]:.3f}", f"{lat[n]:.8f}", f"{lon[n]:.8f}",
+                        f"{lp.xyz[n, 2]:.3f}", f"{lp.speed[n]:.3f}"])
+
+
 def read_local_geojson(path: str | os.PathLike) -> LocalPath:
     """Read a ``local.geojson`` written by :func:`write_local_geojson` (values as rounded there).
 
@@ -177,18 +189,6 @@ def read_local_geojson(path: str | os.PathLike) -> LocalPath:
             notes=props.get("notes", []), replans=props.get("replans", []))
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path} is not a uavnav local path (missing {exc})") from exc
-
-
-def write_local_csv(path: str | os.PathLike, lp: LocalPath) -> None:
-    """Write ``local.csv`` (columns :data:`CSV_COLUMNS`) atomically."""
-    lon, lat = lp.lonlat(lp.xyz)
-    with atomic_open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(CSV_COLUMNS)
-        for n in range(len(lp.t)):
-            w.writerow([f"{lp.t[n]:.3f}", f"{lp.xyz[n, 0]:.3f}", f"{lp.xyz[n, 1]:.3f}",
-                        f"{lp.xyz[n, 2]:.3f}", f"{lat[n]:.8f}", f"{lon[n]:.8f}",
-                        f"{lp.xyz[n, 2]:.3f}", f"{lp.speed[n]:.3f}"])
 
 
 def read_local_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:

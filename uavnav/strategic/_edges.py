@@ -1,26 +1,9 @@
-"""Numba kernels behind :mod:`uavnav.strategic.objectives`: edge costs on an 8-connected level."""
+"""Numba kernel behind :mod:`uavnav.strategic.objectives`: edge weights of an 8-connected level."""
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
-
-
-@nb.njit(cache=True)
-def _distance_edges(nbr, z, planar, k):
-    """d[u, n] = sqrt(L^2 + (k dz)^2), L = planar[n], dz = z[v] - z[u] (inf where no neighbour)."""
-    kn = nbr.shape[0]
-    d = np.empty((kn, 8), np.float64)
-    for u in range(kn):
-        for n in range(8):
-            v = nbr[u, n]
-            if v < 0:
-                d[u, n] = np.inf
-                continue
-            pl = planar[n]
-            dz = k * (z[v] - z[u])
-            d[u, n] = np.sqrt(pl * pl + dz * dz)
-    return d
 
 
 @nb.njit(cache=True)

@@ -33,15 +33,21 @@ def _dense_nbr(valid, offsets):
 
 
 @nb.njit(cache=True, inline="always")
+def _swap(hk, hv, pos, a, b):
+    """Exchange heap slots ``a`` and ``b`` (keys, values and the values' slot index)."""
+    hk[a], hk[b] = hk[b], hk[a]
+    hv[a], hv[b] = hv[b], hv[a]
+    pos[hv[a]] = a
+    pos[hv[b]] = b
+
+
+@nb.njit(cache=True, inline="always")
 def _sift_up(hk, hv, pos, i):
     while i > 0:
         p = (i - 1) >> 1
         if hk[p] <= hk[i]:
             break
-        hk[p], hk[i] = hk[i], hk[p]
-        hv[p], hv[i] = hv[i], hv[p]
-        pos[hv[p]] = p
-        pos[hv[i]] = i
+        _swap(hk, hv, pos, p, i)
         i = p
 
 
@@ -55,10 +61,7 @@ def _sift_down(hk, hv, pos, i, n):
         m = a if (b >= n or hk[a] <= hk[b]) else b
         if hk[i] <= hk[m]:
             break
-        hk[m], hk[i] = hk[i], hk[m]
-        hv[m], hv[i] = hv[i], hv[m]
-        pos[hv[m]] = m
-        pos[hv[i]] = i
+        _swap(hk, hv, pos, m, i)
         i = m
 
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from uavnav.errors import ConfigError
 from uavnav.objectives import Objective, WeightedSum
-from uavnav.strategic._edges import _distance_edges, _edge_weights
+from uavnav.strategic._edges import _edge_weights
 from uavnav.strategic.graphsearch import OFFSETS, GridGraph
 
 
@@ -82,8 +82,16 @@ class Distance(Objective):
     def evaluate(self, ctx: LevelContext) -> dict[str, np.ndarray]:
         if self.k == 0.0:
             return {"length": np.float64(1.0), "rate_bound": np.float64(1.0)}
+        nbr = ctx.graph.nbr
         z = np.asarray(ctx.fields.z, np.float64)
-        return {"edge": _distance_edges(ctx.graph.nbr, z, ctx.planar, self.k), "rate_bound": np.float64(1.0)}
+        d = np.take(z, np.maximum(nbr, 0))  # (K, 8) z of the neighbour, in place from here on
+        d -= z[:, None]
+        d *= self.k
+        d *= d
+        d += ctx.planar**2
+        np.sqrt(d, out=d)  # sqrt(L^2 + (k dz)^2)
+        d[nbr < 0] = np.inf
+        return {"edge": d, "rate_bound": np.float64(1.0)}
 
 
 class _PlanarRateTerm(Objective):

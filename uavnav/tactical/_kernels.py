@@ -84,6 +84,12 @@ def _eval_slip(s, J, node, rate, offs, lens, alpha, p, crash, slip_tab, slip_cnt
     return best, bm
 
 
+@numba.njit(cache=True, inline="always")
+def _directions(order):
+    """Sweep order 0..7 -> whether k, i, j run upwards (bits 2, 1, 0 clear)."""
+    return (order & 4) == 0, (order & 2) == 0, (order & 1) == 0
+
+
 @numba.njit(cache=True)
 def _sweeps(J, pol, dirty, acc, node, rate, offs, lens, alpha, tol, goal, shape, max_sweeps,
             first_order, stochastic, p, crash, slip_tab, slip_cnt):
@@ -100,9 +106,7 @@ def _sweeps(J, pol, dirty, acc, node, rate, offs, lens, alpha, tol, goal, shape,
     updates = 0
     order = first_order
     while n_dirty > 0 and sweeps < max_sweeps:
-        fk = (order & 4) == 0
-        fi = (order & 2) == 0
-        fj = (order & 1) == 0
+        fk, fi, fj = _directions(order)
         for kk in range(1, nzp - 1):
             k = kk if fk else nzp - 1 - kk
             for ii in range(1, nyp - 1):
@@ -179,9 +183,7 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
     updates = 0
     order = first_order
     while n_active > 0 and sweeps < max_sweeps:
-        fk = (order & 4) == 0
-        fi = (order & 2) == 0
-        fj = (order & 1) == 0
+        fk, fi, fj = _directions(order)
         nk0, nk1, ni0, ni1, nj0, nj1 = nzp, -1, nyp, -1, nxp, -1
         # The visited box grows in the sweep direction as cells ahead are activated, so a
         # front crosses the grid in one sweep; cells activated behind wait for the next one.
@@ -257,6 +259,31 @@ def _residual(J, node, rate, offs, lens, alpha, goal, stochastic, p, crash, slip
     return worst
 
 
+@numba.njit(cache=True, inline="always")
+def _activate_neighbours(s, offs, node, active):
+    """Flag the free (``node < inf``) neighbours of cell ``s`` active."""
+    for m in range(26):
+        t = s + offs[m]
+        if node[t] != np.inf:
+            active[t] = 1
+
+
+@numba.njit(cache=True, inline="always")
+def _apply_change(s, a, b, J, pol, active, node, offs, stochastic, crash):
+    """Cell ``s``'s entry cost went from ``b`` to ``a``: fix its stored value, activate it and its
+    free neighbours (forbidden: J = -inf, no policy; newly free: J = crash cost with slip, else +inf)."""
+    if a == np.inf:
+        J[s] = -np.inf
+        pol[s] = -1
+    elif b == np.inf and stochastic:
+        J[s] = crash
+    elif b == np.inf:
+        J[s] = np.inf
+    if a != np.inf:
+        active[s] = 1
+    _activate_neighbours(s, offs, node, active)
+
+
 @numba.njit(cache=True)
 def _invalidate(seeds, pol, offs, J, reset, active, node, shape):
     """Reset the cells whose stored greedy chain runs through a seed (a cell whose cost rose).
@@ -297,10 +324,7 @@ def _invalidate(seeds, pol, offs, J, reset, active, node, shape):
             J[s] = np.inf
             pol[s] = -1
             active[s] = 1
-        for m in range(26):
-            t = s + offs[m]
-            if node[t] != np.inf:
-                active[t] = 1
+        _activate_neighbours(s, offs, node, active)
     return tail, bb
 
 
@@ -322,26 +346,14 @@ def _diff(node, rate, onode, orate, offs, Jold, polold, stochastic, crash):
         b = onode[s]
         ra = rate[s]
         rb = orate[s]
-        inc = a > b or ra > rb
-        if not (inc or a < b or ra < rb):
+        rose = a > b or ra > rb
+        if not (rose or a < b or ra < rb):
             continue
         changed += 1
-        if inc:
+        if rose:
             seeds[ns] = s
             ns += 1
-        if a == np.inf:
-            J[s] = -np.inf
-            pol[s] = -1
-        elif b == np.inf and stochastic:
-            J[s] = crash
-        elif b == np.inf:
-            J[s] = np.inf
-        if a != np.inf:
-            active[s] = 1
-        for m in range(26):
-            t = s + offs[m]
-            if node[t] != np.inf:
-                active[t] = 1
+        _apply_change(s, a, b, J, pol, active, node, offs, stochastic, crash)
     return J, pol, active, seeds[:ns], changed
 
 
@@ -378,32 +390,20 @@ def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, 
                 elif a != np.inf:
                     mn = min(mn, a)
                     mr = min(mr, ra)
-                inc = a > b or ra > rb
-                if not (inc or a < b or ra < rb):
+                rose = a > b or ra > rb
+                if not (rose or a < b or ra < rb):
                     continue
                 changed += 1
                 node_p[s] = a
                 rate_p[s] = ra
-                if inc:
+                if rose:
                     if ns == seeds.size:
                         grown = np.empty(2 * ns, np.int64)
                         grown[:ns] = seeds
                         seeds = grown
                     seeds[ns] = s
                     ns += 1
-                if a == np.inf:
-                    J[s] = -np.inf
-                    pol[s] = -1
-                elif b == np.inf and stochastic:
-                    J[s] = crash
-                elif b == np.inf:
-                    J[s] = np.inf
-                if a != np.inf:
-                    active[s] = 1
-                for m in range(26):
-                    t = s + offs[m]
-                    if node_p[t] != np.inf:
-                        active[t] = 1
+                _apply_change(s, a, b, J, pol, active, node_p, offs, stochastic, crash)
     return seeds[:ns], changed, mn, mr, bad
 
 
