@@ -20,7 +20,19 @@ from uavnav.tactical.solver import CostFields, Solution, solve
 
 @dataclass
 class Leg:
-    """One planning leg between two points of the route, clipped to the risk map (map x, y, z m)."""
+    """One planning leg between two points of the route, clipped to the risk map.
+
+    Attributes
+    ----------
+    index : int
+        Leg n joins waypoints n and n + 1 of the route.
+    start_xyz, goal_xyz : ndarray (3,)
+        Its (clipped) ends, map frame (x easting, y northing in m, z m AMSL).
+    start_cell, goal_cell : (k, i, j)
+        Their cells; ``(-1, -1, -1)`` when the leg lies outside the map (not planned).
+    notes : list of str
+        What was clipped or clamped, in words.
+    """
 
     index: int
     start_xyz: np.ndarray
@@ -107,10 +119,22 @@ def make_legs(spec: GridSpec, waypoints_xyz: np.ndarray, start_xyz=None) -> list
 
 @dataclass
 class LegPlan:
-    """One solved leg: its cells, optimal cost and solver figures (the big arrays only on request)."""
+    """One solved leg: its cells, optimal cost and solver figures (the big arrays only on request).
+
+    Attributes
+    ----------
+    cells : ndarray (n, 3) int
+        Cells (k, i, j) from the leg's start to its goal.
+    cost : float
+        Optimal cost-to-go of the start cell (cost units, metres of flight).
+    sweeps, updates, solve_time, converged
+        Solver figures (``solve_time`` in s).
+    solution, fields
+        The leg's :class:`Solution` and :class:`CostFields` when kept, else None.
+    """
 
     leg: Leg
-    cells: np.ndarray  # (n, 3) int (k, i, j)
+    cells: np.ndarray
     cost: float
     sweeps: int
     updates: int

@@ -17,7 +17,33 @@ from uavnav.tactical.solver import Solution, solve
 
 @dataclass
 class ReplanEvent:
-    """Result of replanning on one risk-map snapshot."""
+    """Result of replanning on one risk-map snapshot.
+
+    Attributes
+    ----------
+    t : float
+        Snapshot time, s.
+    leg : int
+        Index of the leg replanned.
+    start_cell : (k, i, j)
+        The vehicle's cell.
+    latency_s : float
+        Wall time of the replan, s.
+    sweeps, updates : int
+        Solver figures.
+    warm : bool
+        Whether the previous cost-to-go was repaired (else solved from scratch).
+    changed : bool
+        Whether the path from the vehicle differs from the previous plan's.
+    diverge_cell, diverge_xyz : (k, i, j), ndarray (3,) or None
+        Where it starts to differ (cell, and its centre in the map frame, m).
+    cost : float
+        Cost-to-go from the vehicle (+inf: no path).
+    cells : ndarray (n, 3) int or None
+        The new path's cells.
+    note : str
+        Why no path was found, if so.
+    """
 
     t: float
     leg: int
