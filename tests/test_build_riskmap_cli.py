@@ -143,7 +143,7 @@ def test_truncated_log_reports_the_break_and_still_writes(flight, tmp_path):
 def test_motion_sigma_option_is_checked(flight, tmp_path):
     d, _ = flight
     res = run(d / "f.mcap", "-o", tmp_path / "o", "--motion-sigma", "0.01")
-    assert res.exit_code == 2 and "M,RAD" in res.output
+    assert res.exit_code == 1 and "M,RAD" in res.output and res.output.count("Error:") == 1
     res = run(d / "f.mcap", "-o", tmp_path / "o", "--motion-sigma", "-1,0")
     assert res.exit_code == 1 and "--motion-sigma: " in res.output and ">= 0" in res.output
     assert not (tmp_path / "o").exists()
