@@ -95,6 +95,15 @@ def noisy_depth(
     return depth, var
 
 
+#: where the vision stage's geoid undulation comes from: "truth" (the simulated N, as a user
+#: passing --geoid-offset) or "egm96" (none given: build-riskmap's EGM96 default); set by --geoid
+GEOID_SOURCE = "truth"
+
+
+def vision_geoid(truth: Truth) -> float | None:
+    return truth.geoid_offset if GEOID_SOURCE == "truth" else None
+
+
 class EstimatedDepth:
     """Part 1's depth on the logged images, through the CLI's own code path.
 
@@ -107,14 +116,15 @@ class EstimatedDepth:
                  depth_params: dict | None = None, heading_window: float = 4.0,
                  terrain_nav: bool = True):
         from uavnav.io.flightlog import open_log
-        from uavnav.vision.pipeline import DepthPipeline, prepare_vision
+        from uavnav.vision.pipeline import DepthPipeline, prepare_vision, terrain_initial_sigma
         from uavnav.vision.terrainnav import TerrainNavigator
 
         self._log = open_log(log_path)
-        self.setup = prepare_vision(self._log, crs=truth.crs, geoid_offset=truth.geoid_offset,
+        self.setup = prepare_vision(self._log, crs=truth.crs, geoid_offset=vision_geoid(truth),
                                     odom_smoothing=odom_smoothing, heading_window=heading_window)
         # the DEM the flight was simulated on (what --dem gives build-riskmap)
-        nav = TerrainNavigator(truth.world.terrain) if terrain_nav else None
+        sigma0 = terrain_initial_sigma(self.setup.geoid_source)
+        nav = TerrainNavigator(truth.world.terrain, initial_sigma=sigma0) if terrain_nav else None
         self.pipeline = DepthPipeline(self._log, self.setup, terrain=nav, **(depth_params or {}))
         self._frames = self.pipeline.frames(max_frames=n)
 
@@ -228,7 +238,7 @@ def odom_poses(log_path: Path, truth: Truth, odom_smoothing: float = 2.0, headin
     from uavnav.vision.pipeline import camera_poses_map, prepare_vision
 
     with open_log(log_path) as log:
-        setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,
+        setup = prepare_vision(log, crs=truth.crs, geoid_offset=vision_geoid(truth),
                                odom_smoothing=odom_smoothing, heading_window=heading_window)
         T, cov, _ok = camera_poses_map(log, setup, truth.stamps)
     return T, cov
@@ -248,7 +258,7 @@ def cli_riskmap(log_path: Path, truth: Truth, args) -> RiskMap:
     from uavnav.vision.pipeline import prepare_vision
 
     with open_log(log_path) as log:
-        setup = prepare_vision(log, crs=truth.crs, geoid_offset=truth.geoid_offset,
+        setup = prepare_vision(log, crs=truth.crs, geoid_offset=vision_geoid(truth),
                                odom_smoothing=args.odom_smoothing)
     route = None if args.route is None else read_route(args.route)
     if route is not None and route.crs != setup.crs:
@@ -505,6 +515,9 @@ def main(argv=None) -> int:
                     help="no terrain-referenced position correction (build-riskmap --no-terrain-nav)")
     ap.add_argument("--p-min", type=float, default=0.02, help="lower clamp of the sensor model p")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--geoid", choices=["truth", "egm96"], default="truth",
+                    help="geoid undulation of the vision stage: the simulated one (as --geoid-offset) or "
+                         "none given (build-riskmap's EGM96 default)")
     ap.add_argument("--no-octomap", dest="octomap", action="store_false")
     ap.add_argument(
         "--centre-only",
@@ -520,6 +533,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-mean", dest="mean", action="store_false",
                     help="skip the twin map with the footprint's values averaged (--footprint-rank 0)")
     args = ap.parse_args(argv)
+    global GEOID_SOURCE
+    GEOID_SOURCE = args.geoid
     args.depth_param = dict(args.depth_param or [])
     if args.threads is not None:
         import numba

@@ -49,7 +49,8 @@ def _riskmap_sinks(riskmap_opts):
               help="Camera optical frame in base_link (m; quaternion, or roll,pitch,yaw rad), "
                    "instead of /tf_static.")
 @geoid_offset_opt(None, help="Geoid undulation N in m (ellipsoidal = orthometric + N): NavSatFix "
-                  "altitudes are ellipsoidal, DEMs orthometric. Default 0 with a warning.")
+                  "altitudes are ellipsoidal, DEMs orthometric. Default: the EGM96 geoid at the log's origin "
+                  "(±1 m). With --dem, a flight the DEM puts below ground is refused (wrong datum).")
 @click.option("--dem", type=click.Path(exists=True, dir_okay=False), default=None,
               help="DEM GeoTIFF: poses are expressed in its CRS (z m AMSL).")
 @route_opt("route.geojson from plan-global (its CRS is the map CRS without --dem).", exists=True)

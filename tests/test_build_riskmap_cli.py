@@ -73,7 +73,7 @@ def test_writes_depth_mcap_with_camera_stamps_and_accurate_depth(flight, tmp_pat
     assert pose.z == pytest.approx(T0[2, 3] + ORIGIN[2] + 32.0, abs=0.05)
 
 
-def test_dem_crs_poses_and_geoid_warning(flight, tmp_path):
+def test_dem_crs_poses_and_geoid_from_egm96(flight, tmp_path):
     import rasterio
     from affine import Affine
 
@@ -81,17 +81,21 @@ def test_dem_crs_poses_and_geoid_warning(flight, tmp_path):
 
     d, truth = flight
     dem = tmp_path / "dem.tif"
-    x0, y0 = 570000.0, 4131000.0
+    x0, y0 = 560000.0, 4131000.0  # covers the flight (x 564241, y 4130064)
     with rasterio.open(dem, "w", driver="GTiff", width=50, height=50, count=1, dtype="float32",
                        crs="EPSG:32610", transform=Affine(100, 0, x0, 0, -100, y0)) as ds:
         ds.write(np.zeros((1, 50, 50), np.float32))
     res = run(d / "f.mcap", "-o", tmp_path / "o", "--dem", dem, "--max-frames", "3")
     assert res.exit_code == 0, res.output
-    assert "--geoid-offset not given" in res.output
+    # no --geoid-offset: N comes from EGM96 at the log's origin
+    from uavnav.geoid import geoid_undulation
+
+    n96 = float(geoid_undulation(ORIGIN[0], ORIGIN[1]))
+    assert f"geoid undulation N = {n96:.2f} m from EGM96" in res.output
     topics, meta = read_depth_mcap(tmp_path / "o" / "depth.mcap")
     assert meta["uavnav"]["map_crs"] == "EPSG:32610"
     assert len(topics["/depth/image"]) == 3
-    lf = LocalFrame(*ORIGIN, "EPSG:32610", 0.0)
+    lf = LocalFrame(*ORIGIN, "EPSG:32610", n96)
     want = lf.enu_to_map(truth["T_enu_cam"][2][:3, 3].reshape(1, 3))[0]
     p = topics["/depth/camera_pose"][2][1].pose.position
     np.testing.assert_allclose([p.x, p.y, p.z], want, atol=0.05)

@@ -80,7 +80,8 @@ def test_plan_local_end_to_end(tmp_path):
     plan = json.loads((out / "local.plan").read_text())
     items = plan["mission"]["items"]
     # take-off, cruise speed, one waypoint per trajectory vertex, return to launch
-    assert plan["fileType"] == "Plan" and [i["command"] for i in items] == [22, 178] + [16] * len(back.xy) + [20]
+    assert plan["fileType"] == "Plan"
+    assert [i["command"] for i in items] == [22, 178] + [16] * len(back.xy) + [20]
     assert items[1]["params"][1] == 5.0  # --cruise-speed default of plan-local
     # home at the ground under the start, below the flight
     assert plan["mission"]["plannedHomePosition"][2] < back.alt_amsl[0]

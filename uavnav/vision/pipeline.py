@@ -37,6 +37,9 @@ import numpy as np
 
 from uavnav.errors import ConfigError, InputError
 from uavnav.geo import LocalFrame
+from uavnav.geoid import MODEL as GEOID_MODEL
+from uavnav.geoid import geoid_undulation
+from uavnav.io.dem import read_dem
 from uavnav.vision.odometry import Odometry
 
 
@@ -98,6 +101,7 @@ class VisionSetup:
     trajectory_stamps: np.ndarray  # (M,) s
     trajectory_map: np.ndarray  # (M, 3) flown base positions in the map frame
     geoid_offset: float | None
+    geoid_source: str  # "given" or the geoid model's name
     dem: str | None = None  # the DEM path given
     inputs: tuple = ()  # the files read: log, DEM, route (outputs may not overwrite them)
     terrain: object | None = None  # uavnav.vision.terrainnav.TerrainNavigator, or None
@@ -163,9 +167,15 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
     _ = log.camera  # a log without a usable camera is refused first, with its reason
     warnings: list[str] = []
     stamps, pos_enu = log.trajectory()
-    if geoid_offset is None:
-        warnings.append("--geoid-offset not given: assuming N = 0 m (map z = ellipsoidal height); "
-                        "NavSatFix altitudes are ellipsoidal, DEMs orthometric")
+    notes: list[str] = []
+    geoid_source = "given"
+    if geoid_offset is None and log.origin_geodetic is not None:
+        lon0, lat0 = log.origin_geodetic[:2]
+        geoid_offset = float(geoid_undulation(lon0, lat0))
+        geoid_source = GEOID_MODEL
+        notes.append(f"geoid undulation N = {geoid_offset:.2f} m from {GEOID_MODEL} at lon {lon0:.5f}, "
+                     f"lat {lat0:.5f}: GNSS heights (ellipsoidal) -> map z (orthometric); a given N "
+                     "overrides it")
     frame, crs, route = map_frame_for(log, dem, route_path, geoid_offset, crs)
     if frame is None:
         warnings.append("the log has no geodetic origin or GNSS fix: poses stay in the odometry "
@@ -178,17 +188,80 @@ def prepare_vision(log, *, dem: str | None = None, route_path: str | None = None
     if terrain_nav and dem is not None:
         from uavnav.vision.terrainnav import terrain_navigator
 
-        terrain = terrain_navigator(dem, crs)
+        terrain = terrain_navigator(dem, crs, initial_sigma=terrain_initial_sigma(geoid_source))
         if terrain is None:
             warnings.append(f"{dem}: DEM CRS differs from the map CRS {crs}; terrain navigation off")
     traj_map = frame.enu_to_map(pos_enu) if frame is not None else pos_enu
+    if dem is not None and frame is not None:
+        check_datum(traj_map, dem, crs, geoid_offset, geoid_source)
     ms_auto = odometry.motion_sigma
     return VisionSetup(frame=frame, crs=crs, route=route, odometry=odometry,
                        motion_sigma=tuple(motion_sigma) if motion_sigma else ms_auto,
                        motion_sigma_auto=ms_auto, n_images=n_img, image_dt=float(image_dt),
                        trajectory_stamps=stamps, trajectory_map=traj_map, geoid_offset=geoid_offset,
+                       geoid_source=geoid_source,
                        dem=dem, inputs=tuple(p for p in (log.path, dem, route_path) if p is not None),
-                       terrain=terrain, notes=list(odometry.notes), warnings=warnings)
+                       terrain=terrain, notes=notes + list(odometry.notes), warnings=warnings)
+
+
+#: 1-sigma (m) of a geoid undulation from the EGM96 model (NGA: about ±0.5-1 m); a given
+#: N is taken as exact as the odometry's own start (0.1 m).
+EGM96_SIGMA_M = 1.0
+
+
+def terrain_initial_sigma(geoid_source: str) -> tuple[float, float, float]:
+    """Initial (east, north, up) 1-sigma of the terrain navigator's offset (m) for a datum source."""
+    return (0.1, 0.1, EGM96_SIGMA_M if geoid_source == GEOID_MODEL else 0.1)
+
+
+#: A vehicle this far below the DEM's terrain (median over its poses, m) means a wrong datum.
+DATUM_BELOW_GROUND_M = 2.0
+
+
+def check_datum(positions_map: np.ndarray, dem: str, crs: str | None, geoid_offset: float | None,
+                source: str) -> np.ndarray:
+    """Refuse a flight the DEM says flew underground: the log's vertical datum is wrong.
+
+    GNSS heights are ellipsoidal; the map is orthometric (the DEM's datum), z = h − N. A
+    wrong N (or none) shifts every pose vertically; tens of metres put the vehicle below
+    the terrain, and a map built so is meaningless. This compares the vehicle's map z with
+    the DEM under it.
+
+    Parameters
+    ----------
+    positions_map : (M, 3) vehicle positions in the map frame (m; z m AMSL).
+    dem : DEM path; crs : the map CRS. geoid_offset, source : the N used and where it came from.
+
+    Returns
+    -------
+    (M,) height above the DEM (m; NaN outside it).
+
+    Raises
+    ------
+    InputError
+        The DEM covers none of the flight.
+    ConfigError ("geoid_offset")
+        The vehicle sits more than ``DATUM_BELOW_GROUND_M`` below the terrain (median).
+    """
+    hf = read_dem(dem, planning_crs=crs)
+    x, y, z = positions_map[:, 0], positions_map[:, 1], positions_map[:, 2]
+    inside = hf.contains(x, y)
+    if not inside.any():
+        w, s, e, n = hf.west, hf.south, hf.east, hf.north
+        raise InputError(f"{dem}: the DEM does not cover the flight (DEM x {w:.0f}..{e:.0f}, "
+                         f"y {s:.0f}..{n:.0f} m; flight x {np.nanmin(x):.0f}..{np.nanmax(x):.0f}, "
+                         f"y {np.nanmin(y):.0f}..{np.nanmax(y):.0f} m, {crs})")
+    hag = np.full(len(z), np.nan)
+    hag[inside] = z[inside] - hf.height(x[inside], y[inside])
+    med = float(np.nanmedian(hag))
+    if med < -DATUM_BELOW_GROUND_M:
+        n_used = 0.0 if geoid_offset is None else geoid_offset
+        bound = n_used + float(np.nanpercentile(hag, 5))
+        raise ConfigError("geoid_offset",
+                          f"with N = {n_used:.2f} m ({source}) the log's poses put the vehicle {-med:.1f} m "
+                          f"below the DEM's terrain (median of {int(inside.sum())} poses): the vertical "
+                          f"datum is wrong; an N of at most {bound:.1f} m puts it above the ground")
+    return hag
 
 
 def camera_poses_map(log, setup: VisionSetup, stamps) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:

@@ -96,8 +96,10 @@ class TerrainNavigator:
         1-sigma (m) added to the corrected position's stated covariance.
     min_points : int
         Fewer usable points: the frame only predicts.
-    initial_sigma : float
-        1-sigma (m) of the offset at the first frame.
+    initial_sigma : float or (3,) floats
+        1-sigma (m) of the offset at the first frame (east, north, up). The vertical one is
+        the datum's uncertainty: small when the geoid undulation was given, about 1 m when
+        it came from the EGM96 model.
     scale_sigma : float
         Prior 1-sigma of the per-frame depth scale error (dimensionless); 0 = not estimated.
     warmup : float
@@ -110,7 +112,8 @@ class TerrainNavigator:
     def __init__(self, heights: Heightfield, *, stride: int = 4, walk: float = 0.05,
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
                  max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 200,
-                 initial_sigma: float = 0.1, scale_sigma: float = 0.0, warmup: float = 1.0,
+                 initial_sigma: float | tuple[float, float, float] = 0.1,
+                 scale_sigma: float = 0.0, warmup: float = 1.0,
                  use_odometry_cov: bool = False, max_tilt: float = 30.0):
         if stride < 1 or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
             raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
@@ -129,7 +132,7 @@ class TerrainNavigator:
         self.max_tilt = float(max_tilt)
         self._t0: float | None = None
         self.offset = np.zeros(3)
-        self.P = np.eye(3) * initial_sigma**2
+        self.P = np.diag(np.broadcast_to(np.asarray(initial_sigma, float), (3,)) ** 2)
         self._stamp: float | None = None
         self._S: np.ndarray | None = None
         self._rays: tuple | None = None
@@ -268,7 +271,8 @@ class TerrainNavigator:
         return T, cov
 
 
-def terrain_navigator(dem_path, crs: str | None) -> TerrainNavigator | None:
+def terrain_navigator(dem_path, crs: str | None,
+                      initial_sigma: float | tuple[float, float, float] = 0.1) -> TerrainNavigator | None:
     """A :class:`TerrainNavigator` on the DEM at ``dem_path`` (:func:`uavnav.io.dem.read_dem`).
 
     None when the DEM's CRS is not the map CRS ``crs`` (None: any), since the navigator
@@ -280,4 +284,4 @@ def terrain_navigator(dem_path, crs: str | None) -> TerrainNavigator | None:
     hf = read_dem(dem_path)
     if crs is not None and as_crs(hf.crs) != as_crs(crs):
         return None
-    return TerrainNavigator(hf)
+    return TerrainNavigator(hf, initial_sigma=initial_sigma)
