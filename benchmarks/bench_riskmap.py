@@ -36,7 +36,7 @@ Depth inputs (``--depth``):
 * ``estimated`` — part 1's depth on the logged images through the same library code path
   as ``uavnav build-riskmap`` (:mod:`uavnav.vision`: twist-fused odometry, dead-reckoned
   frame-to-frame motion, estimated motion sigma); ``--depth-param KEY=VALUE`` overrides
-  one of :data:`uavnav.depth.DEFAULTS` (e.g. ``warp_interpolation=cubic``).
+  one of :data:`uavnav.vision.depth_filter.DEFAULTS` (e.g. ``warp_interpolation=cubic``).
 
 Poses (``--pose``): ``odom`` (default) — the map update uses the pose the pipeline uses
 (the log's odometry conditioned as in ``build-riskmap``, mapped to the CRS) and its
@@ -489,7 +489,7 @@ def main(argv=None) -> int:
     ap.add_argument("logs", nargs="*", type=Path, default=[Path("samples/flight.mcap")])
     ap.add_argument("--depth", choices=["noisy", "estimated"], default="estimated")
     ap.add_argument("--depth-param", type=depth_param, action="append", default=None, metavar="KEY=VALUE",
-                    help="a uavnav.depth.DEFAULTS override for --depth estimated, e.g. "
+                    help="a uavnav.vision.depth_filter.DEFAULTS override for --depth estimated, e.g. "
                          "warp_interpolation=cubic (repeatable)")
     ap.add_argument("--pose", choices=["odom", "true"], default="odom")
     ap.add_argument("--frames", type=int, default=None)

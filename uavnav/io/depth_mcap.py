@@ -72,7 +72,7 @@ class DepthMcapSink(AtomicSink):
         }
         meta = {"content": "per-pixel depth Z (m, optical axis) and its standard deviation (m)",
                 "estimator": "direct inverse depth with known motion + per-pixel Kalman filter "
-                             "(Sinopoli et al. 2001; REFERENCE.md section 2)"}
+                             "(Sinopoli et al. 2001; docs/method.md section 2)"}
         meta.update({k: str(v) for k, v in (metadata or {}).items()})
         self._w.add_metadata("uavnav", meta)
 

@@ -137,7 +137,7 @@ class RiskMapSink(AtomicSink):
                 self._write_snapshot(self._t_last)
             tags = {
                 "UAVNAV_CONTENT": "posterior occupancy probability R per cell (Sinopoli et al. 2001, eq. 4)",
-                "UAVNAV_SENSOR_MODEL": "eq. 5 corrected (REFERENCE.md section 3)",
+                "UAVNAV_SENSOR_MODEL": "eq. 5 corrected (docs/method.md section 3.2)",
                 "UAVNAV_XI": f"{self.map.sensor.xi:g}",
                 "UAVNAV_P_CLAMP": "{:g},{:g}".format(*self.map.sensor.p_clamp),
                 "UAVNAV_R_CLAMP": "{:g},{:g}".format(*self.map.r_clamp),

@@ -28,7 +28,7 @@ def plot_plan(path: str | os.PathLike, dem, plan, lod_levels: list[int] | None =
     """Write the plan figure (PNG) atomically.
 
     ``dem`` is an open :class:`uavnav.dem.Dem` (read decimated to ``max_size`` cells);
-    ``plan`` a :class:`uavnav.strategic.Plan`. Axes are planning-CRS metres.
+    ``plan`` a :class:`uavnav.strategic.planner.Plan`. Axes are planning-CRS metres.
     """
     import matplotlib
 

@@ -10,7 +10,7 @@ it, and the benchmarks run exactly this code path):
    frame, optionally the terrain navigator; it returns the notes and warnings as
    strings (the library never prints).
 2. :class:`DepthPipeline` runs the per-frame loop (:meth:`DepthPipeline.frames`): each
-   image goes through the :class:`~uavnav.vision.depth.DepthEstimator` with the
+   image goes through the :class:`~uavnav.vision.depth_filter.DepthEstimator` with the
    fused-twist frame-to-frame motion ``PosedFrame.T_motion_cam`` and the estimated motion
    sigma, its pose is expressed in the map frame (:func:`enu_pose_to_map`) and the
    resulting :class:`DepthFrame` is handed to every sink (``update(stamp, depth, var, K,
@@ -292,7 +292,7 @@ class DepthFrame:
     T_map_cam: np.ndarray  # (4, 4) camera optical frame -> map frame
     pose_cov: np.ndarray | None  # (6, 6) [x, y, z, roll, pitch, yaw] m^2, rad^2
     T_motion_cam: np.ndarray | None = None  # (4, 4) dead-reckoning pose the depth stage used
-    result: object = None  # the uavnav.vision.depth.DepthResult
+    result: object = None  # the uavnav.vision.depth_filter.DepthResult
 
 
 class DepthPipeline:
@@ -308,7 +308,7 @@ class DepthPipeline:
         Terrain-referenced correction of the odometry's position drift: each frame's
         depth is registered to the DEM and the sinks get the corrected pose.
     **depth_params
-        Extra :class:`~uavnav.vision.depth.DepthEstimator` parameters (e.g. ``depth_min``);
+        Extra :class:`~uavnav.vision.depth_filter.DepthEstimator` parameters (e.g. ``depth_min``);
         ``motion_sigma`` is the setup's.
 
     Attributes
@@ -431,7 +431,7 @@ def write_depth(log, setup: VisionSetup, outdir, *, png=None, max_frames: int | 
     on_frame : callable, optional
         Called with each :class:`DepthFrame` (progress).
     **depth_params
-        :class:`~uavnav.vision.depth.DepthEstimator` parameters (e.g. ``depth_min``).
+        :class:`~uavnav.vision.depth_filter.DepthEstimator` parameters (e.g. ``depth_min``).
 
     Every output is written inside one :class:`~uavnav.fileio.OutputSet` whose inputs are
     the setup's: on any failure none of them appears and existing ones are left as they were.
