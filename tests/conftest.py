@@ -21,3 +21,18 @@ def samples() -> Path:
     if not (SAMPLES / "flight.mcap").exists():
         pytest.skip("samples/ not generated (run `make samples`)")
     return SAMPLES
+
+
+#: The real DEMs of ``../shared/data/dem`` with the options a user needs for each (CRS-less rasters
+#: need --assume-crs): used by the plan-global tests and the route-safety tests.
+REAL_DEMS = [
+    ("lahonda/lahonda_srtm3_utm10n_90m.tif", []),
+    ("lahonda/lahonda_srtm3_crop_wgs84.tif", []),
+    ("lahonda/N37W123.hgt", []),
+    ("edge/sanfranciscos.dem", []),
+    ("edge/cadastre2.tif", []),
+    ("swiss/davosdorf.tif", []),
+    ("swiss/sertig_valley.tif", []),
+    ("edge/hugo_site.asc", ["--assume-crs", "EPSG:32613"]),
+    ("edge/whitebox_DEM.tif", ["--assume-crs", "EPSG:32617"]),
+]

@@ -96,7 +96,7 @@ def test_vehicle_and_firmware_numbers(tmp_path):
 
 
 def test_plan_global_mission_home_is_the_ground_at_the_start(tmp_path):
-    from tests.conftest import SAMPLES
+    from conftest import SAMPLES
 
     args = ["plan-global", str(SAMPLES / "dem.tif"), "--start=-122.2808,37.3215", "--goal=-122.2797,37.3210",
             "--agl", "25", "-o", str(tmp_path / "r.geojson"), "--qgc-plan", str(tmp_path / "r.plan"),

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import rasterio
 from click.testing import CliRunner
+from conftest import REAL_DEMS
 from rasterio.transform import from_origin
 from test_dem import write_tif
 from uavnav.cli.main import cli
@@ -159,17 +160,7 @@ def _valid_ends(path, fr=((0.3, 0.25), (0.7, 0.8))):
         return pts, a
 
 
-REAL = [
-    ("lahonda/lahonda_srtm3_utm10n_90m.tif", []),
-    ("lahonda/lahonda_srtm3_crop_wgs84.tif", []),
-    ("lahonda/N37W123.hgt", []),
-    ("edge/sanfranciscos.dem", []),
-    ("edge/cadastre2.tif", []),
-    ("swiss/davosdorf.tif", []),
-    ("swiss/sertig_valley.tif", []),
-    ("edge/hugo_site.asc", ["--assume-crs", "EPSG:32613"]),
-    ("edge/whitebox_DEM.tif", ["--assume-crs", "EPSG:32617"]),
-]
+REAL = REAL_DEMS
 
 
 @pytest.mark.parametrize(("name", "extra"), REAL, ids=[r[0].split("/")[-1] for r in REAL])

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import rasterio
 from click.testing import CliRunner
+from conftest import REAL_DEMS
 from rasterio.transform import from_origin
 from rasterio.warp import transform as warp
 from uavnav.cli.main import cli
@@ -18,17 +19,7 @@ from uavnav.cli.main import cli
 from uavnav.io.route import read_route
 
 AGL = 60.0
-REAL = [
-    ("lahonda/lahonda_srtm3_utm10n_90m.tif", []),
-    ("lahonda/lahonda_srtm3_crop_wgs84.tif", []),
-    ("lahonda/N37W123.hgt", []),
-    ("edge/sanfranciscos.dem", []),
-    ("edge/cadastre2.tif", []),
-    ("swiss/davosdorf.tif", []),
-    ("swiss/sertig_valley.tif", []),
-    ("edge/hugo_site.asc", ["--assume-crs", "EPSG:32613"]),
-    ("edge/whitebox_DEM.tif", ["--assume-crs", "EPSG:32617"]),
-]
+REAL = REAL_DEMS
 FT = {"ft": 0.3048, "us-ft": 1200 / 3937}
 
 
