@@ -51,7 +51,9 @@ _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
                    "diagonals of the final level, at least 20 m.")
 @click.option("--max-spacing", type=float, default=500.0, show_default=True,
               help="Longest leg between waypoints, metres.")
-@click.option("--band", type=int, default=1, show_default=True, help="Band holding the elevations.")
+@click.option("--band", type=int, default=None,
+              help="Band holding the elevations (default: the only band; a multi-band raster or an "
+                   "image needs it).")
 @click.option("--z-units", type=click.Choice(["auto", "m", "ft", "us-ft"]), default="auto", show_default=True,
               help="Vertical units of the DEM (auto: from the raster's metadata, else metres).")
 @click.option("--assume-crs", default=None,

@@ -244,8 +244,8 @@ def test_plan_local_library_result_and_outputs_read_back(tmp_path):
     np.testing.assert_array_equal(table["z"], table["alt"])
 
 
-def test_plan_local_library_failures_leave_existing_outputs_byte_identical(tmp_path):
-    from uavnav.errors import NoPathError
+def test_plan_local_library_failures_leave_existing_outputs_byte_identical(tmp_path, monkeypatch):
+    from uavnav.errors import InputError, NoPathError
     from uavnav.tactical.local_plan import plan_local
 
     spec, _ = make_world(tmp_path)
@@ -267,11 +267,21 @@ def test_plan_local_library_failures_leave_existing_outputs_byte_identical(tmp_p
     with pytest.raises(NoPathError, match="inside an obstacle"):
         plan_local(tmp_path / "riskmap.tif", inside, **targets)
     assert unchanged()
-    # writing fails after the first outputs were written to temporaries: a directory in the way
+    # a file where a directory should be: refused before any work
     route = write_test_route(tmp_path, spec, [(20, 4), (20, 55)])
     (tmp_path / "blocker").write_text("a file where a directory should be")
-    with pytest.raises(OSError):
+    with pytest.raises(InputError, match="not a directory"):
         plan_local(tmp_path / "riskmap.tif", route, **{**targets, "png": tmp_path / "blocker" / "local.png"})
+    assert unchanged()
+    # writing fails after the first outputs were written to temporaries (the figure, last)
+    import uavnav.tactical.figure as figure
+
+    def broken(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(figure, "plot_local", broken)
+    with pytest.raises(OSError, match="No space"):
+        plan_local(tmp_path / "riskmap.tif", route, **targets)
     assert unchanged()
 
 

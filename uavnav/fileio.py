@@ -95,6 +95,24 @@ def _remove_temporary(tmp: Path) -> None:
             side.unlink()
 
 
+def _check_parents(path: Path) -> None:
+    """Refuse a target whose nearest existing ancestor is not a directory (found before any work)."""
+    p = path.parent
+    while not p.exists():
+        p = p.parent
+    if not p.is_dir():
+        raise InputError(f"{path}: {p} is a file, not a directory")
+
+
+def check_output(path: str | os.PathLike) -> Path:
+    """Check a future output now (before the work that makes it): the active set's rules, or its parents."""
+    outputs = _ACTIVE.get()
+    if outputs is not None:
+        return outputs.check_target(path)
+    _check_parents(Path(path))
+    return Path(path)
+
+
 def _make_parents(path: Path) -> list[Path]:
     """Create ``path.parent`` and its missing ancestors; return those created, deepest first."""
     created = []
@@ -139,6 +157,7 @@ class OutputSet:
                 raise InputError(f"{path}: given more than once as an output")
         if path.is_dir():
             raise InputError(f"{path}: is a directory, expected a file name")
+        _check_parents(path)
         return path
 
     def reserve(self, path: str | os.PathLike, suffix: str | None = None) -> Path:

@@ -112,6 +112,30 @@ def extrinsic_from_tf(tfs: Mapping[tuple[str, str], np.ndarray], base: str, cam_
                       "the tf topics; give x,y,z,qx,qy,qz,qw")
 
 
+#: Focal lengths (pixels) outside (MIN_FOCAL_PX, MAX_FOCAL_FACTOR x image width) are not a pinhole
+#: camera: > 1000 x width is a field of view under 0.06 deg, a telescope.
+MIN_FOCAL_PX = 1.0
+MAX_FOCAL_FACTOR = 1000.0
+
+
+def check_intrinsics(K: np.ndarray, width: int, height: int, what: str) -> None:
+    """Refuse intrinsics no camera has: non-finite, focal lengths <= 0 or absurd, principal point off-image.
+
+    Raises :class:`~uavnav.errors.ConfigError` (``intrinsics``).
+    """
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    vals = f"fx={fx:g}, fy={fy:g}, cx={cx:g}, cy={cy:g} px"
+    if not np.all(np.isfinite([fx, fy, cx, cy])):
+        raise ConfigError("intrinsics", f"{what}: not finite ({vals})")
+    top = MAX_FOCAL_FACTOR * max(width, height)
+    if not (MIN_FOCAL_PX <= fx <= top and MIN_FOCAL_PX <= fy <= top):
+        raise ConfigError("intrinsics", f"{what}: focal lengths must be positive pixels up to {top:g} "
+                                        f"({MAX_FOCAL_FACTOR:g} x the image size), got {vals}")
+    if not (0 <= cx <= width and 0 <= cy <= height):
+        raise ConfigError("intrinsics", f"{what}: the principal point must lie inside the {width}x{height} "
+                                        f"image, got {vals}")
+
+
 def camera_model(*, info, intrinsics: tuple[np.ndarray, np.ndarray] | None, first_image,
                  T_base_cam: np.ndarray | None, tfs: Mapping[tuple[str, str], np.ndarray], base: str,
                  source: str, image_topic: str) -> CameraModel:
@@ -162,6 +186,7 @@ def camera_model(*, info, intrinsics: tuple[np.ndarray, np.ndarray] | None, firs
         frame_id = fid or frame_id
     if width <= 0 or height <= 0:
         raise InputError(f"{image_topic}: no decodable image")
+    check_intrinsics(K, width, height, "given" if intrinsics is not None else f"{source} camera info")
     frame_id = (frame_id or "camera_optical").lstrip("/")
     if T_base_cam is None:
         T_base_cam = extrinsic_from_tf(tfs, base, frame_id)

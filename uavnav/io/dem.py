@@ -33,7 +33,7 @@ import rasterio
 from affine import Affine
 from rasterio._err import CPLE_BaseError
 from rasterio.crs import CRS
-from rasterio.enums import MaskFlags, Resampling
+from rasterio.enums import ColorInterp, MaskFlags, Resampling
 from rasterio.errors import CRSError, RasterioError
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import reproject
@@ -86,6 +86,35 @@ def _usable_crs(crs: CRS | None) -> bool:
     return bool(crs.is_projected or crs.is_geographic)
 
 
+#: The lowest and highest terrain on Earth with margin (m): Dead Sea shore -430, Everest 8849.
+MIN_ELEVATION_M = -500.0
+MAX_ELEVATION_M = 9000.0
+_IMAGE_INTERP = {ColorInterp.red, ColorInterp.green, ColorInterp.blue, ColorInterp.alpha,
+                 ColorInterp.palette}
+
+
+def _elevation_band(src, path: str, band: int | None) -> int:
+    """The band holding the elevations: ``band`` if given (the user's override), else the only one.
+
+    Refuses, when no band is given, a raster of several bands or one that is an image (RGB(A)
+    photometric interpretation, a palette).
+    """
+    if band is not None:
+        if not 1 <= band <= src.count:
+            raise ConfigError("band", f"{path} has {src.count} band(s); band {band} does not exist")
+        return int(band)
+    interp = [ci.name for ci in src.colorinterp]
+    if any(ci in _IMAGE_INTERP for ci in src.colorinterp) or src.dtypes[0] == "uint8" and src.count >= 3:
+        kind = "a palette image" if ColorInterp.palette in src.colorinterp else "an image"
+        raise ConfigError("band", f"{path} looks like {kind} ({src.count} band(s): {', '.join(interp)}; "
+                                  f"{src.dtypes[0]}), not elevations; give the band that holds elevations "
+                                  "if one does")
+    if src.count > 1:
+        raise ConfigError("band", f"{path} has {src.count} bands ({', '.join(interp)}); give the band that "
+                                  "holds the elevations")
+    return 1
+
+
 @dataclass(frozen=True)
 class DemInfo:
     """What the planner needs to know about the raster (all in the planning CRS)."""
@@ -131,7 +160,7 @@ class Dem:
         band's unit is not a length, ``planning_crs`` not a projected CRS in metres).
     """
 
-    def __init__(self, path, band: int = 1, assume_crs: str | None = None, z_units: str = "auto",
+    def __init__(self, path, band: int | None = None, assume_crs: str | None = None, z_units: str = "auto",
                  planning_crs: str | None = None):
         self.path = os.fspath(path)
         if not os.path.exists(self.path):
@@ -148,8 +177,7 @@ class Dem:
 
     def _setup(self, band, assume_crs, z_units, planning_crs) -> None:
         src = self._src
-        if not 1 <= band <= src.count:
-            raise ConfigError("band", f"{self.path} has {src.count} band(s); band {band} does not exist")
+        band = _elevation_band(src, self.path, band)
         self.band = band
         src_crs = src.crs
         if assume_crs is not None:
@@ -159,8 +187,13 @@ class Dem:
                 raise ConfigError("assume_crs", f"{assume_crs!r} is not a CRS: {exc}") from None
         if not _usable_crs(src_crs):
             what = "no CRS" if src.crs is None else f"an unusable CRS ({src.crs.to_wkt()[:60]}...)"
-            raise ConfigError("assume_crs", f"{self.path} has {what}; give its CRS (e.g. EPSG:32610) "
-                                            "if you know it")
+            b = src.bounds
+            if -180 <= b.left < b.right <= 360 and -90 <= b.bottom < b.top <= 90 and abs(src.transform.a) < 1:
+                hint = (f"its bounds ({b.left:.4f}..{b.right:.4f}, {b.bottom:.4f}..{b.top:.4f}) look like "
+                        "WGS 84 lon/lat degrees: EPSG:4326")
+            else:
+                hint = "give its CRS (e.g. EPSG:32610) if you know it"
+            raise ConfigError("assume_crs", f"{self.path} has {what}; {hint}")
         if src.transform.is_identity:
             raise InputError(f"{self.path} has no georeferencing (identity geotransform)")
         # Vertical units.
@@ -178,6 +211,8 @@ class Dem:
             scale = z_unit_factor(z_units)
         self._z_scale = scale * float(src.scales[band - 1] or 1.0)
         self._z_offset = scale * float(src.offsets[band - 1] or 0.0)
+        if z_units == "auto":  # an explicit unit is the user's override of this check
+            self._check_plausible(unit)
         t = src.transform
         rotated = t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0
         if planning_crs is not None:
@@ -210,6 +245,18 @@ class Dem:
         self.transform = tt
         self.height, self.width = self._ds.height, self._ds.width
         self.dx, self.dy = abs(tt.a), abs(tt.e)
+
+    def _check_plausible(self, unit: str) -> None:
+        """Refuse heights no terrain has (a wrong unit, or not elevations at all), on a decimated read."""
+        src = self._src
+        f = max(1, int(math.ceil(max(src.width, src.height) / 512)))
+        a = src.read(self.band, masked=True, out_shape=(max(1, src.height // f), max(1, src.width // f)))
+        z = np.ma.filled(a.astype(float), np.nan) * self._z_scale + self._z_offset
+        z = z[np.isfinite(z)]
+        if z.size and (z.min() < MIN_ELEVATION_M or z.max() > MAX_ELEVATION_M):
+            raise ConfigError("z_units", f"{self.path}: heights {z.min():.0f}..{z.max():.0f} m (band "
+                                         f"{self.band}, unit {unit!r}) are not terrain elevations on Earth; "
+                                         "give the vertical unit, or the band that holds elevations")
 
     # -- context manager -------------------------------------------------------------------
     def __enter__(self) -> Dem:
@@ -425,7 +472,7 @@ def write_dem(path, hf: Heightfield, nodata: float = DEM_NODATA, tags: dict | No
         dst.update_tags(1, units="m")
 
 
-def read_dem(path, band: int = 1, assume_crs: str | None = None, z_units: str = "auto",
+def read_dem(path, band: int | None = None, assume_crs: str | None = None, z_units: str = "auto",
              planning_crs: str | None = None) -> Heightfield:
     """Read a whole DEM into memory, in its planning CRS (through :class:`Dem`).
 
@@ -465,7 +512,7 @@ def read_dem(path, band: int = 1, assume_crs: str | None = None, z_units: str = 
 
 
 def dem_on_grid(dem_path, crs, transform, shape: tuple[int, int], resampling: str = "average", *,
-                band: int = 1, assume_crs: str | None = None, z_units: str = "auto") -> np.ndarray:
+                band: int | None = None, assume_crs: str | None = None, z_units: str = "auto") -> np.ndarray:
     """Terrain heights of a DEM on another grid (e.g. the risk map's columns).
 
     Opens the DEM as a :class:`Dem` (same ``band``, ``assume_crs``, ``z_units``) and

@@ -32,6 +32,22 @@ if TYPE_CHECKING:
     from uavnav.riskmap.sink import RiskMapSink
 
 
+#: Cells larger than this (m) cannot hold a low-altitude obstacle map (a 1e6 m "cell" is a typo).
+MAX_CELL_M = 100.0
+
+
+def _check_bounds_see_the_flight(bounds, traj: np.ndarray, reach: float) -> None:
+    """Refuse ``bounds`` that no camera position of the flight can see into (reach m)."""
+    w, s, e, n = bounds
+    x, y = traj[:, 0], traj[:, 1]
+    dx = np.maximum(np.maximum(w - x, x - e), 0.0)
+    dy = np.maximum(np.maximum(s - y, y - n), 0.0)
+    if np.hypot(dx, dy).min() > reach:
+        raise ConfigError("bounds", f"W,S,E,N = {w:.0f},{s:.0f},{e:.0f},{n:.0f} m does not overlap the "
+                                    f"flight (x {x.min():.0f}..{x.max():.0f}, y {y.min():.0f}..{y.max():.0f} "
+                                    f"m) within the camera's range of {reach:g} m")
+
+
 @dataclass(frozen=True)
 class RiskMapConfig:
     """Settings of the risk map (units: metres, seconds, probabilities).
@@ -93,7 +109,7 @@ class RiskMapConfig:
             n = len(self.prior_curve)
             raise ConfigError("prior_curve", f"need P_GROUND,P_HIGH,SCALE, got {n} numbers")
         checks = (
-            ("cell", self.cell > 0, "must be > 0 m"),
+            ("cell", 0 < self.cell <= MAX_CELL_M, f"must be in (0, {MAX_CELL_M:g}] m"),
             ("corridor", self.corridor >= 0, "must be >= 0 m"),
             ("prior", 0 < self.prior < 1, "must be in (0, 1)"),
             ("z_margin", self.z_margin >= 0, "must be >= 0 m"),
@@ -174,6 +190,8 @@ def build_riskmap(
     traj = None if trajectory is None else np.asarray(trajectory, float).reshape(-1, 3)
     if config.bounds is not None:
         bounds = tuple(config.bounds[:4])
+        if traj is not None and len(traj):
+            _check_bounds_see_the_flight(bounds, traj, config.max_range)
     elif route is not None:
         bounds = extent_around_route(route, config.corridor)
     elif traj is not None and len(traj):

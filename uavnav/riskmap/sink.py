@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from uavnav.errors import InputError
-from uavnav.fileio import AtomicSink
+from uavnav.fileio import AtomicSink, check_output
 from uavnav.io.riskmap_mcap import RiskMapMcapWriter
-from uavnav.io.riskmap_tif import write_riskmap
+from uavnav.io.riskmap_tif import riskmap_paths, write_riskmap
 from uavnav.riskmap.figure import plot_riskmap
 from uavnav.riskmap.map import RiskMap
 
@@ -79,6 +79,10 @@ class RiskMapSink(AtomicSink):
         self.snapshot_every = snapshot_every
         self.tags = dict(tags or {})
         self.png = png
+        # outputs written at close() are checked now, before the frames are processed
+        for target in (*riskmap_paths(self.outdir / "riskmap.tif"), png):
+            if target is not None:
+                check_output(target)
         self.positions: list[np.ndarray] = []
         self.frames_used = 0
         self.snapshots = 0
@@ -147,6 +151,11 @@ class RiskMapSink(AtomicSink):
                 "UAVNAV_GROUND_FILE": "riskmap_ground.tif (terrain m AMSL per column, NaN without DEM)",
             }
             tags.update(self.tags)
+            if self.map.summary().get("cells_observed", 0) == 0:
+                # a map that saw nothing would replace a good one with the prior: refuse it
+                raise InputError(f"the risk map observed no cell in {self.map.frames} frame(s): the camera "
+                                 "never saw into the grid (check the camera intrinsics, the grid bounds and "
+                                 "cell size, the camera range)")
             risk = self.map.probability()
             write_riskmap(self.outdir / "riskmap.tif", risk, self.map.prior, self.ground, self.spec, tags)
             if self.png:

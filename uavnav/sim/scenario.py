@@ -38,7 +38,7 @@ import numpy as np
 
 from uavnav.errors import ConfigError, InputError
 from uavnav.fileio import OutputSet
-from uavnav.geo import LocalFrame, crs_to_lonlat, crs_to_string, lonlat_to_crs
+from uavnav.geo import LocalFrame, as_crs, crs_to_lonlat, crs_to_string, lonlat_to_crs
 from uavnav.io.dem import Heightfield, read_dem, write_dem
 from uavnav.io.route import read_route
 from uavnav.sim.camera import PinholeCamera, base_to_camera
@@ -169,6 +169,12 @@ class SimulationConfig:
 
         need(bool(self.name) and "/" not in self.name and self.name not in (".", ".."), "name",
              f"must be a plain file name, got {self.name!r}")
+        try:
+            projected = as_crs(self.crs).is_projected
+        except Exception:  # noqa: BLE001 - any unparsable CRS string
+            projected = False
+        need(projected, "crs", "must be a projected CRS in metres (the world is a metric grid), got "
+             f"{self.crs!r} (a geographic CRS such as EPSG:4326 is not)")
         for name in ("start", "goal", "center"):
             need(_lonlat_ok(getattr(self, name)), name, "must be LON,LAT with longitude in [-180, 180] "
                  "and latitude in [-90, 90] degrees")

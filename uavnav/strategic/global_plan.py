@@ -14,6 +14,7 @@ together, or (on any error) none of them does and existing files are left untouc
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Callable
@@ -61,7 +62,7 @@ class GlobalPlanConfig:
     max_spacing : float
         Longest leg between waypoints (m).
     band, z_units, assume_crs, planning_crs
-        How the DEM is read (see :class:`uavnav.io.dem.Dem`).
+        How the DEM is read (see :class:`uavnav.io.dem.Dem`; band None: the only band).
     """
 
     weights: tuple[float, float, float] = DEFAULT_WEIGHTS
@@ -73,7 +74,7 @@ class GlobalPlanConfig:
     climb_weight: float = 1.0
     simplify: float | None = None
     max_spacing: float = 500.0
-    band: int = 1
+    band: int | None = None
     z_units: str = "auto"
     assume_crs: str | None = None
     planning_crs: str | None = None
@@ -238,7 +239,7 @@ def _frame_name(coords_crs: str) -> tuple[str, str]:
     return coords_crs, "x,y"
 
 
-def check_ends(dem_path, points: dict[str, tuple[float, float]], coords_crs: str, *, band: int = 1,
+def check_ends(dem_path, points: dict[str, tuple[float, float]], coords_crs: str, *, band: int | None = 1,
                assume_crs: str | None = None) -> None:
     """Refuse end points outside the raster or on its nodata, in the user's own terms.
 
@@ -331,6 +332,7 @@ def plan_global(dem_path: str | os.PathLike, start: tuple[float, float], goal: t
             out.check_target(p)
         with rasterio.Env(**env), Dem(dem_path, band=config.band, assume_crs=config.assume_crs,
                                       z_units=config.z_units, planning_crs=config.planning_crs) as dem:
+            config = dataclasses.replace(config, band=dem.band)  # the band Dem chose, for the checks below
             pcrs = crs_to_string(dem.crs)
             wkt = dem.crs.to_wkt()
             pname = wkt.split('"')[1] if '"' in wkt else pcrs

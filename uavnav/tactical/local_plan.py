@@ -250,9 +250,14 @@ def _read_inputs(riskmap_path, route_path, config: LocalPlanConfig, start, log) 
     else:
         ground = np.where(np.isfinite(ground), ground, ground_from_prior(data.prior, spec))
     agl = config.agl
+    room = spec.z_top - float(np.nanmedian(ground)) - spec.cell
+    top = max(spec.z_top - float(np.nanmin(ground)) - spec.cell, spec.cell)
+    if agl is not None and not spec.cell <= agl <= top:
+        # below one cell the plan hugs the ground (and obstacles); above the map it ignores the map
+        raise ConfigError("agl", f"must be between {spec.cell:g} m (one cell) and {top:.0f} m "
+                                 f"(the risk map's top over its lowest ground), got {agl:g}")
     if agl is None:
         agl = float(route.props.get("agl_m", 40.0))
-        room = spec.z_top - float(np.nanmedian(ground)) - spec.cell
         if agl > room:
             log(f"the route's agl {agl:g} m is above the risk map's top over the median ground; "
                 f"preferring {room:.0f} m above ground (set agl to choose)")

@@ -448,11 +448,14 @@ def write_depth(log, setup: VisionSetup, outdir, *, png=None, max_frames: int | 
 
     outdir = Path(outdir)
     pipe = DepthPipeline(log, setup, terrain=setup.terrain, **depth_params)
-    with OutputSet(inputs=setup.inputs):
+    with OutputSet(inputs=setup.inputs) as out:
+        out.check_target(outdir / "depth.mcap")
         more = extra_sinks(setup, outdir, png) if extra_sinks is not None else []
         depth_png = png
         if png is not None and more:  # the extra sinks' figure takes png; panels go beside it
             depth_png = str(Path(png).with_name(Path(png).stem + "_depth.png"))
+        if depth_png is not None:
+            out.check_target(depth_png)
         panels = PanelRecorder(depth_png, setup.frame_count(max_frames)) if depth_png else None
         t0 = time.perf_counter()
         with contextlib.ExitStack() as stack:
