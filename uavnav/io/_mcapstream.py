@@ -108,7 +108,11 @@ def iter_records(files: list[Path], damage: list[Damage], state: StreamState) ->
                             raise InputError(f"{f}: not an MCAP file (its first bytes are not the "
                                              "MCAP magic)") from None
                         reason = f"not a readable MCAP file ({reason})"
-                    damage.append(Damage(str(f), good, size, n, reason))
+                    after = _Recovered()
+                    yield from _records_after_damage(fh, size, good, schemas, channels, state, f, after)
+                    lost = None if after.total is None else max(after.total - n - after.messages, 0)
+                    damage.append(Damage(str(f), good, size, n, reason, after=after.messages, lost=lost,
+                                         bad_chunks=after.bad_chunks))
                     break
                 good = stream.count
                 if isinstance(rec, Message):
@@ -126,3 +130,99 @@ def iter_records(files: list[Path], damage: list[Damage], state: StreamState) ->
                     state.summary = True
                 elif isinstance(rec, (ChunkIndex, MessageIndex)):
                     state.index = True
+
+
+@dataclass
+class _Recovered:
+    messages: int = 0
+    bad_chunks: int = 0
+    total: int | None = None  # the file's message count (Statistics), if the summary was readable
+
+
+def _summary_records(fh, size: int) -> list:
+    """The records of the file's summary section (via the footer), or [] when it is unreadable."""
+    import io
+    import struct
+
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import MCAP0_MAGIC
+
+    footer_len = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+    if size < 8 + footer_len + 8:
+        return []
+    fh.seek(size - 8 - footer_len)
+    raw = fh.read(footer_len + 8)
+    if raw[0] != 0x02 or raw[-8:] != MCAP0_MAGIC:
+        return []
+    summary_start = struct.unpack_from("<Q", raw, 9)[0]
+    if not 0 < summary_start < size - 8 - footer_len:
+        return []
+    fh.seek(summary_start)
+    body = fh.read(size - summary_start)  # summary, footer and the closing magic
+    try:
+        return list(StreamReader(io.BytesIO(body), skip_magic=True, record_size_limit=len(body) + 1).records)
+    except Exception:  # noqa: BLE001 - a damaged summary is as good as none
+        return []
+
+
+def _chunk_records(data: bytes) -> list | None:
+    """The records of one chunk record's bytes (CRC checked), or None when it is damaged."""
+    import io
+
+    from mcap.exceptions import EndOfFile
+    from mcap.stream_reader import StreamReader
+
+    reader = StreamReader(io.BytesIO(data), skip_magic=True, validate_crcs=True,
+                          record_size_limit=len(data) + (1 << 20))
+    out = []
+    try:
+        for rec in reader.records:
+            out.append(rec)
+    except EndOfFile:  # the chunk's bytes end where the next record would start
+        pass
+    except Exception:  # noqa: BLE001 - corrupt compression, CRC mismatch, bad lengths
+        return None
+    return out or None
+
+
+def _records_after_damage(fh, size: int, damaged_at: int, schemas: dict, channels: dict, state: StreamState,
+                          path: Path, out: _Recovered) -> Iterator[tuple]:
+    """Yield the messages of the chunks after ``damaged_at`` that the summary's chunk index lists.
+
+    A damaged chunk loses only its own messages: the summary (written at the end of the file
+    by every MCAP writer that closes its file) indexes every chunk by offset, so reading
+    resumes at the next intact one. Schemas and channels come from the summary too.
+    """
+
+    from mcap.records import Channel, ChunkIndex, Message, Schema, Statistics
+
+    recs = _summary_records(fh, size)
+    for rec in recs:
+        if isinstance(rec, Schema):
+            schemas.setdefault(rec.id, rec)
+        elif isinstance(rec, Statistics):
+            out.total = int(rec.message_count)
+            state.summary = True
+    for rec in recs:
+        if isinstance(rec, Channel) and rec.id not in channels:
+            channels[rec.id] = rec
+            state.channels[(str(path), rec.id)] = (rec, schemas.get(rec.schema_id))
+    chunks = sorted((r for r in recs if isinstance(r, ChunkIndex)), key=lambda r: r.chunk_start_offset)
+    for ci in chunks:
+        if ci.chunk_start_offset + ci.chunk_length <= damaged_at:
+            continue  # read before the damage
+        if ci.chunk_start_offset < damaged_at:
+            out.bad_chunks += 1  # the damaged chunk itself
+            continue
+        fh.seek(ci.chunk_start_offset)
+        data = fh.read(ci.chunk_length)
+        records = _chunk_records(data)
+        if records is None:  # another damaged chunk: skip it, keep going
+            out.bad_chunks += 1
+            continue
+        for rec in records:
+            if isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is not None:
+                    out.messages += 1
+                    yield ch, schemas.get(ch.schema_id), rec

@@ -88,10 +88,18 @@ class Damage:
     size: int
     messages: int
     reason: str
+    after: int = 0  # messages recovered after the damage (from the chunks the summary indexes)
+    lost: int | None = None  # messages lost, when the file's statistics give the total
+    bad_chunks: int = 0  # chunks that could not be read
 
     def __str__(self) -> str:
-        return (f"{self.file}: damaged or truncated after byte {self.offset} of {self.size} "
+        text = (f"{self.file}: damaged or truncated after byte {self.offset} of {self.size} "
                 f"({self.reason}); recovered {self.messages} complete messages before the break")
+        if self.after or self.bad_chunks:
+            text += f" and {self.after} after it ({self.bad_chunks} unreadable chunk(s) skipped)"
+        if self.lost is not None:
+            text += f"; {self.lost} of {self.messages + self.after + self.lost} messages lost"
+        return text
 
 
 @dataclass(frozen=True)
