@@ -71,6 +71,12 @@ FLAGS = {"alpha": "--discount", "threshold": "--risk-threshold", "per": "--cost-
 @geoid_offset_opt(None, "Geoid undulation N (m; ellipsoidal = AMSL + N). When known (this option, or the "
                  "route/risk map metadata) the GeoJSON LineString carries ellipsoidal heights as "
                  "RFC 7946 asks; otherwise it is 2D. AMSL altitudes are always in alt_amsl_m.")
+@click.option("--dem", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Source DEM the trajectory's terrain clearance is measured on (its own cells; default: "
+                   "the route's DEM, when that file exists).")
+@click.option("--terrain-margin", type=float, default=None,
+              help="m: every trajectory segment must clear the source DEM by this much (default: one "
+                   "risk-map cell); a path that does not is refused.")
 @click.option("--replay", type=click.Path(dir_okay=False), default=None,
               help="OUTDIR/riskmap.mcap: replan on every risk-map snapshot from the vehicle's position "
                    "then, warm-started; reports latency and where the plan changed.")
@@ -78,7 +84,7 @@ FLAGS = {"alpha": "--discount", "threshold": "--risk-threshold", "per": "--cost-
 @handle_errors(flags=FLAGS)
 def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start, risk_threshold, agl,
                cost_form, k_r, k_l, k_h, k_e, k_t, discount, slip, cruise_speed, max_accel,
-               min_turn_radius, dt, geoid_offset, replay, mission) -> None:
+               min_turn_radius, dt, geoid_offset, dem, terrain_margin, replay, mission) -> None:
     """Plan the local path between the route's waypoints on the risk map (paper §4).
 
     \b
@@ -102,7 +108,8 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
     config = lp.LocalPlanConfig(risk_threshold=risk_threshold, agl=agl, cost_form=cost_form, k_r=k_r,
                                 k_l=k_l, k_h=k_h, k_e=k_e, k_t=k_t, discount=discount, slip=slip,
                                 cruise_speed=cruise_speed, max_accel=max_accel,
-                                min_turn_radius=min_turn_radius, dt=dt, geoid_offset=geoid_offset)
+                                min_turn_radius=min_turn_radius, dt=dt, geoid_offset=geoid_offset, dem=dem,
+                                terrain_margin=terrain_margin)
     res = lp.plan_local(riskmap_path, route_path, config, start=start, output=output, csv_path=csv_path,
                         qgc_plan=qgc_plan, png=png, replay_path=replay, mission=mission,
                         log=lambda m: echo(f"plan-local: {m}"))
@@ -112,7 +119,11 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
          f"{spec.cell:g} m cells; trajectory {traj.length:.0f} m (DP cells {res.discrete_length:.0f} m, "
          f"{len(res.cells)} cells -> {len(traj.vertices)} vertices), {traj.duration:.0f} s at <= "
          f"{cruise_speed:g} m/s; max risk crossed {res.max_risk:.3f} (threshold {risk_threshold:g}); "
-         f"min clearance {res.min_clearance:.1f} m to cells above threshold; height above ground "
+         f"min clearance {res.min_clearance:.1f} m to cells above threshold; "
+         + (f"terrain clearance {s['terrain_clearance_m']:.1f} m measured on "
+            f"{s['terrain_clearance_measured_on']}; " if s["terrain_clearance_m"] is not None
+            else "terrain clearance not measured (no --dem); ")
+         + "height above ground "
          f"{lo:.0f}-{hi:.0f} m (preferred {res.agl:g}); solve {res.solve_time_s:.3f} s, {s['sweeps']} "
          f"sweeps, {s['cell_updates']} cell updates; {len(traj.stops)} stop-and-turn corners; "
          f"total {res.plan_time_s:.2f} s")

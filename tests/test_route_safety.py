@@ -99,3 +99,31 @@ def test_legs_never_cross_a_nodata_wall(tmp_path):
     route = read_route(tmp_path / "r.geojson")
     clear = measured_leg_clearances(p, route)
     assert clear.min() >= AGL - 0.01
+
+
+def test_the_local_trajectory_clears_the_source_dem_measured_independently(tmp_path):
+    import csv
+    from types import SimpleNamespace
+
+    from conftest import SAMPLES
+
+    if not (SAMPLES / "flight.mcap").exists():
+        pytest.skip("samples/ not generated")
+    dem = SAMPLES / "dem.tif"
+    start, goal = "--start=-122.2808,37.3215", "--goal=-122.2797,37.3210"
+    assert run([dem, start, goal, "--agl", 25, "-o", tmp_path / "r.geojson"]).exit_code == 0
+    res = CliRunner().invoke(cli, ["build-riskmap", str(SAMPLES / "flight.mcap"), "--route",
+                                   str(tmp_path / "r.geojson"), "--dem", str(dem), "--geoid-offset", "-32", "--max-frames", "20",
+                                   "-o", str(tmp_path / "m")])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(cli, ["plan-local", str(tmp_path / "m" / "riskmap.tif"), "--route",
+                                   str(tmp_path / "r.geojson"), "--dem", str(dem), "--agl", "20",
+                                   "-o", str(tmp_path / "l.geojson"), "--csv", str(tmp_path / "l.csv")])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(open(tmp_path / "l.csv")))
+    xyz = np.array([[float(r[k]) for k in ("x", "y", "z")] for r in rows])
+    track = SimpleNamespace(xy=xyz[:, :2], alt_amsl=xyz[:, 2], crs=read_route(tmp_path / "r.geojson").crs)
+    clear = measured_leg_clearances(dem, track)
+    assert clear.min() >= 2.0  # one cell of the risk map, plan-local's default margin
+    reported = float(res.output.split("terrain clearance ")[1].split(" m")[0])
+    assert reported <= clear.min() + 0.05  # never more than measured

@@ -18,9 +18,11 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from uavnav.clearance import leg_clearances
 from uavnav.errors import ConfigError, InputError
 from uavnav.fileio import OutputSet
 from uavnav.geo import as_crs, crs_to_lonlat, lonlat_to_crs
@@ -80,6 +82,13 @@ class LocalPlanConfig:
         Trajectory sample period, s, > 0.
     geoid_offset : float or None
         Geoid undulation N (m; ellipsoidal = AMSL + N); None: from the route or risk-map metadata.
+    dem : path or None
+        The source DEM the trajectory's terrain clearance is measured on (None: the route's
+        ``dem`` property, if that file exists; without one the clearance is not measured and
+        the summary says so).
+    terrain_margin : float or None
+        m: every segment of the trajectory must clear the source DEM's cells under it by this
+        much (None: one cell of the risk map).
 
     Raises
     ------
@@ -102,6 +111,8 @@ class LocalPlanConfig:
     min_turn_radius: float = 10.0
     dt: float = 0.5
     geoid_offset: float | None = None
+    dem: str | None = None
+    terrain_margin: float | None = None
 
     def __post_init__(self):
         if self.cost_form not in DEFAULT_WEIGHTS:
@@ -119,6 +130,8 @@ class LocalPlanConfig:
             raise ConfigError("slip", f"must be in [0, 1), got {self.slip}")
         if self.agl is not None:
             _check("agl", self.agl)
+        if self.terrain_margin is not None:
+            _check("terrain_margin", self.terrain_margin)
 
     def weights(self) -> dict[str, float]:
         """The five weights, defaults of the cost form filled in."""
@@ -211,7 +224,33 @@ class _Inputs:
     geoid_offset: float | None
     ground_source: str
     agl: float
+    dem: str | None = None  # the source DEM to measure the terrain clearance on
     notes: list[str] = field(default_factory=list)
+
+
+def measure_terrain_clearance(dem, xyz: np.ndarray, crs, margin: float) -> float:
+    """Lowest clearance (m) of the polyline ``xyz`` (map frame) over the source DEM's cells under it.
+
+    Measured with :func:`uavnav.clearance.leg_clearances` on the DEM as the user gave it
+    (its own cells, CRS, units), not on the risk map's averaged ground.
+
+    Raises
+    ------
+    InputError
+        A segment clears the terrain by less than ``margin`` m, or crosses nodata.
+    """
+    legs = leg_clearances(dem, xyz[:, :2], xyz[:, 2], crs)
+    low = int(np.argmin([lg.clearance if lg.measured else -np.inf for lg in legs]))
+    worst = legs[low]
+    x, y = xyz[low, :2]
+    if not worst.measured:
+        raise InputError(f"the local path leaves {dem} or crosses its nodata near x={x:.0f}, y={y:.0f} m "
+                         f"({crs}): its terrain clearance cannot be measured")
+    if worst.clearance < margin:
+        raise InputError(f"the local path clears the terrain of {dem} by only {worst.clearance:.1f} m near "
+                         f"x={x:.0f}, y={y:.0f} m ({crs}), less than the {margin:g} m margin (the risk map's "
+                         "ground is coarser than the DEM there): raise agl or use a finer cell")
+    return float(worst.clearance)
 
 
 def _start_point(start, spec: GridSpec, first_z: float) -> np.ndarray | None:
@@ -263,8 +302,11 @@ def _read_inputs(riskmap_path, route_path, config: LocalPlanConfig, start, log) 
                 f"preferring {room:.0f} m above ground (set agl to choose)")
             agl = max(room, spec.cell)
         _check("agl", agl)
+    dem = config.dem
+    if dem is None and route.props.get("dem") and Path(route.props["dem"]).exists():
+        dem = str(route.props["dem"])
     return _Inputs(PlanContext(np.asarray(data.risk, float), spec, ground), data.prior, wps,
-                   _start_point(start, spec, wps[0, 2]), geoid_offset, ground_src, agl)
+                   _start_point(start, spec, wps[0, 2]), geoid_offset, ground_src, agl, dem)
 
 
 def _join(plans: list[LegPlan]) -> tuple[np.ndarray, list[int]]:
@@ -420,6 +462,11 @@ def plan_local(riskmap_path, route_path, config: LocalPlanConfig | None = None, 
     column = (np.clip(gk[:, 1], 0, spec.ny - 1), np.clip(gk[:, 2], 0, spec.nx - 1))
     hag = traj.geometry[:, 2] - ctx.ground[column]
 
+    terrain_clear = None
+    if inp.dem is not None:
+        margin = config.terrain_margin if config.terrain_margin is not None else spec.cell
+        terrain_clear = measure_terrain_clearance(inp.dem, traj.geometry, spec.crs, margin)
+
     events = []
     if replay_path:
         events = replay(replay_path, legs, objective_for_leg, ctx.ground, spec, alpha=config.discount,
@@ -437,6 +484,8 @@ def plan_local(riskmap_path, route_path, config: LocalPlanConfig | None = None, 
         "stops": len(traj.stops),
         "legs_planned": [p.leg.index for p in plans],
         "cost": round(sum(p.cost for p in plans), 3),
+        "terrain_clearance_m": None if terrain_clear is None else round(terrain_clear, 2),
+        "terrain_clearance_measured_on": inp.dem,
     }
     w = config.weights()
     params = dict(risk_threshold=config.risk_threshold, agl_m=inp.agl, cost_form=config.cost_form,
