@@ -113,8 +113,8 @@ def test_the_local_trajectory_clears_the_source_dem_measured_independently(tmp_p
     start, goal = "--start=-122.2808,37.3215", "--goal=-122.2797,37.3210"
     assert run([dem, start, goal, "--agl", 25, "-o", tmp_path / "r.geojson"]).exit_code == 0
     res = CliRunner().invoke(cli, ["build-riskmap", str(SAMPLES / "flight.mcap"), "--route",
-                                   str(tmp_path / "r.geojson"), "--dem", str(dem), "--geoid-offset", "-32", "--max-frames", "20",
-                                   "-o", str(tmp_path / "m")])
+                                   str(tmp_path / "r.geojson"), "--dem", str(dem), "--geoid-offset", "-32",
+                                   "--max-frames", "20", "-o", str(tmp_path / "m")])
     assert res.exit_code == 0, res.output
     res = CliRunner().invoke(cli, ["plan-local", str(tmp_path / "m" / "riskmap.tif"), "--route",
                                    str(tmp_path / "r.geojson"), "--dem", str(dem), "--agl", "20",
