@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import re
 import sys
 from collections.abc import Callable, Mapping
 
@@ -41,9 +42,18 @@ def handle_errors(func: Callable | None = None, *, flags: Mapping[str, str] | No
         except MemoryError:
             raise click.ClickException("out of memory; try a coarser level or a smaller area") from None
         except OSError as exc:
-            raise click.ClickException(f"{exc.filename or ''}: {exc.strerror or exc}".lstrip(": ")) from None
+            msg = f"{exc.filename or ''}: {exc.strerror or exc}".lstrip(": ")
+            raise click.ClickException(user_paths(msg)) from None
 
     return wrapper
+
+
+_TEMPORARY = re.compile(r"\.([^/\s]+?)\.uavnav\d+\.[^./\s]+\.tmp(\.[^/\s:]+)?")
+
+
+def user_paths(msg: str) -> str:
+    """Name the user's output, never its temporary (``.riskmap.uavnav123.ab12.tmp.tif`` -> ``riskmap.tif``)."""
+    return _TEMPORARY.sub(lambda m: m.group(1) + (m.group(2) or ""), msg)
 
 
 def echo(msg: str) -> None:

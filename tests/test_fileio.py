@@ -69,3 +69,12 @@ def test_stale_temporaries_of_dead_runs_are_removed(tmp_path):
         fh.write(b"new")
     assert target.read_bytes() == b"new"
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["riskmap.tif", live.name])
+
+
+def test_error_messages_name_the_users_path_not_the_temporary():
+    from uavnav.cli.options import user_paths
+
+    assert user_paths("/o/.riskmap.uavnav4242.k3j_9x.tmp.tif: No space left on device") == \
+        "/o/riskmap.tif: No space left on device"
+    assert user_paths("/o/.local.uavnav7.ab.tmp.geojson: Permission denied") == "/o/local.geojson: Permission denied"
+    assert user_paths("/o/plain.tif: gone") == "/o/plain.tif: gone"
