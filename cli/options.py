@@ -52,7 +52,7 @@ _TEMPORARY = re.compile(r"\.([^/\s]+?)\.uavnav\d+\.[^./\s]+\.tmp(\.[^/\s:]+)?")
 
 
 def user_paths(msg: str) -> str:
-    """Name the user's output, never its temporary (``.riskmap.uavnav123.ab12.tmp.tif`` -> ``riskmap.tif``)."""
+    """Name the user's output, never its temporary (``.riskmap.uavnav1.ab.tmp.tif`` -> ``riskmap.tif``)."""
     return _TEMPORARY.sub(lambda m: m.group(1) + (m.group(2) or ""), msg)
 
 

@@ -76,5 +76,5 @@ def test_error_messages_name_the_users_path_not_the_temporary():
 
     assert user_paths("/o/.riskmap.uavnav4242.k3j_9x.tmp.tif: No space left on device") == \
         "/o/riskmap.tif: No space left on device"
-    assert user_paths("/o/.local.uavnav7.ab.tmp.geojson: Permission denied") == "/o/local.geojson: Permission denied"
+    assert user_paths("/o/.local.uavnav7.ab.tmp.geojson: denied") == "/o/local.geojson: denied"
     assert user_paths("/o/plain.tif: gone") == "/o/plain.tif: gone"
