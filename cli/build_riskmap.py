@@ -9,6 +9,7 @@ A thin click layer: it opens the log (:func:`uavnav.io.flightlog.open_log`), set
 from __future__ import annotations
 
 import click
+import numpy as np
 
 from uavnav.riskmap.setup import build_riskmap_sink
 
@@ -27,7 +28,8 @@ def _riskmap_sinks(riskmap_opts):
 
 
 @click.command("build-riskmap")
-@click.argument("log", type=click.Path(exists=True, dir_okay=True))
+@click.argument("logs", metavar="LOG [LOG ...]", nargs=-1, required=True,
+                type=click.Path(exists=True, dir_okay=True))
 @click.option("-o", "--output", "outdir", type=click.Path(file_okay=False), default=None,
               help="Output directory (depth.mcap, riskmap.tif, ...). Required unless --list.")
 @click.option("--list", "list_only", is_flag=True,
@@ -76,12 +78,15 @@ def _riskmap_sinks(riskmap_opts):
                    "(a surface model with trees and roofs, or older than the terrain).")
 @click.option("--depth-min", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
               help="Nearest depth searched (m).")
+@click.option("--scheduler", default=None, metavar="NAME|ADDRESS",
+              help="With several logs: sync, threads, processes, local (a Dask LocalCluster, one worker "
+                   "per core; the default) or a Dask scheduler address (tcp://host:8786).")
 @riskmap_options
 @handle_errors(flags={"route_path": "--route", "dem_path": "--dem"})
-def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_topic, fix_topic,
+def build_riskmap(logs, outdir, list_only, image_topic, camera_info_topic, odom_topic, fix_topic,
                   imu_topic, intrinsics, camera_extrinsic, geoid_offset, dem, route_path, png,
                   max_frames, odom_smoothing, motion_sigma, heading_window, imu_gyro, terrain_nav,
-                  depth_min, riskmap_opts) -> None:
+                  depth_min, scheduler, riskmap_opts) -> None:
     """Depth with per-pixel variance from an MCAP flight log (ROS 2 or Foxglove protobuf).
 
     \b
@@ -98,6 +103,18 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
     from uavnav.io.flightlog import open_log
     from uavnav.vision.pipeline import prepare_vision, write_depth
 
+    if len(logs) > 1 or scheduler is not None:
+        if list_only or any((image_topic, camera_info_topic, odom_topic, fix_topic, imu_topic, intrinsics,
+                             camera_extrinsic, motion_sigma)):
+            raise click.UsageError("with several logs (a fleet map) --list, topic overrides, --intrinsics, "
+                                   "--camera-extrinsic and --motion-sigma are not available")
+        if outdir is None:
+            raise click.UsageError("missing option -o/--output OUTDIR")
+        _fleet(logs, outdir, riskmap_opts, scheduler or "local", png=png, dem=dem, route_path=route_path,
+               geoid_offset=geoid_offset, odom_smoothing=odom_smoothing, heading_window=heading_window,
+               imu_gyro=imu_gyro, terrain_nav=terrain_nav, depth_min=depth_min, max_frames=max_frames)
+        return
+    log = logs[0]
     overrides = dict(image_topic=image_topic, camera_info_topic=camera_info_topic,
                      odom_topic=odom_topic, fix_topic=fix_topic, imu_topic=imu_topic,
                      intrinsics=intrinsics, camera_extrinsic=camera_extrinsic)
@@ -134,3 +151,21 @@ def build_riskmap(log, outdir, list_only, image_topic, camera_info_topic, odom_t
             echo(format_summary(s))
         elif isinstance(s, dict) and "format" not in s:
             echo("; ".join(f"{k}={v}" for k, v in s.items()))
+
+
+def _fleet(logs, outdir, riskmap_opts, scheduler, *, png, **vision_kw) -> None:
+    """Several logs on one map: per-flight increments on Dask, tree-summed (uavnav.fleet)."""
+    from uavnav.fleet.build import VisionSettings, build_fleet_map, write_fleet_map
+
+    vision = VisionSettings(**vision_kw)
+    echo(f"fleet: {len(logs)} logs, scheduler {scheduler}")
+    fm = build_fleet_map(list(logs), riskmap_opts, vision, scheduler=scheduler)
+    inputs = [*logs, vision.dem, vision.route_path]
+    written = write_fleet_map(fm, outdir, inputs=inputs, png=png)
+    inc, spec = fm.increment, fm.spec
+    echo(f"fleet: {inc.flights} flights, {inc.frames} frames on a {spec.nx}x{spec.ny}x{spec.nz} grid of "
+         f"{spec.cell:g} m; grid {fm.seconds_grid:.1f} s, map {fm.seconds_map:.1f} s (tasks "
+         f"{inc.seconds:.1f} s summed, peak {inc.peak_rss_mb:.0f} MiB per worker), reduce "
+         f"{fm.seconds_reduce:.2f} s; "
+         f"{int(np.count_nonzero(inc.obs))} cells observed; clamped once, on the sum. Wrote "
+         + ", ".join(str(p) for p in written))

@@ -65,6 +65,8 @@ ALLOWED = {
     "io": {"core", "io"},
     "sim": {"core", "io", "sim"},
     **{s: {"core", "io", s} for s in STAGES},
+    # application layer: one map from a fleet's logs (vision + risk map)
+    "fleet": {"core", "io", "fleet", *STAGES},
 }
 
 

@@ -164,6 +164,11 @@ class RiskMap:
         self.cell_updates = 0
 
     @property
+    def prior_logodds(self) -> np.ndarray:
+        """logit R_0 per cell (nz, ny, nx), float64 (a copy)."""
+        return self._l0.astype(np.float64)
+
+    @property
     def logodds_clamp(self) -> tuple[float, float]:
         """``r_clamp`` in log-odds (before the per-cell widening to include R_0)."""
         lmin, lmax = (float(x) for x in logit(np.array(self.r_clamp)))

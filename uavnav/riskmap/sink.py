@@ -22,6 +22,7 @@ import numpy as np
 
 from uavnav.errors import InputError
 from uavnav.fileio import AtomicSink, check_output
+from uavnav.io.riskmap_increment import increment_paths, write_increment
 from uavnav.io.riskmap_mcap import RiskMapMcapWriter
 from uavnav.io.riskmap_tif import riskmap_paths, write_riskmap
 from uavnav.riskmap.figure import plot_riskmap
@@ -80,7 +81,7 @@ class RiskMapSink(AtomicSink):
         self.tags = dict(tags or {})
         self.png = png
         # outputs written at close() are checked now, before the frames are processed
-        for target in (*riskmap_paths(self.outdir / "riskmap.tif"), png):
+        for target in (*riskmap_paths(self.outdir / "riskmap.tif"), *increment_paths(self.outdir), png):
             if target is not None:
                 check_output(target)
         self.positions: list[np.ndarray] = []
@@ -158,6 +159,9 @@ class RiskMapSink(AtomicSink):
                                  "cell size, the camera range)")
             risk = self.map.probability()
             write_riskmap(self.outdir / "riskmap.tif", risk, self.map.prior, self.ground, self.spec, tags)
+            # what this flight added in log-odds, so that maps built separately merge (uavnav.fleet.merge)
+            write_increment(self.outdir, self.map.logodds.astype(np.float64) - self.map.prior_logodds,
+                            self.map.observations, self.spec, tags)
             if self.png:
                 plot_riskmap(
                     self.png,
