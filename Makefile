@@ -2,6 +2,8 @@
 #
 #   make pipeline                     run the whole chain on samples/ into out/
 #   make pipeline DEM=my.tif LOG=my.mcap START=lon,lat GOAL=lon,lat OUT=myout
+#   make pipelines                    the same chain, once per flight of FLIGHTS (default: the sample)
+#   make pipelines FLIGHTS="a b" LOG_a=a.mcap START_a=lon,lat GOAL_a=lon,lat ...   -> out/a/, out/b/
 #   make test | make lint | make bench | make samples | make clean
 #
 # Each output depends on its inputs, so make re-runs only the stages whose inputs changed.
@@ -26,7 +28,7 @@ PLAN_GLOBAL_OPTS ?= --agl 25
 RISKMAP_OPTS     ?=
 PLAN_LOCAL_OPTS  ?= --agl 25
 
-.PHONY: pipeline test lint bench samples clean venv print-%
+.PHONY: pipeline pipelines test lint bench samples clean venv print-%
 .DELETE_ON_ERROR:
 
 venv: $(STAMP)
@@ -39,6 +41,26 @@ $(STAMP): pyproject.toml
 
 pipeline: $(OUT)/local.geojson
 	@echo "pipeline done: outputs in $(OUT)/" >&2
+
+# Several flights: one OUT per flight. A flight NAME takes its inputs from NAME-suffixed variables
+# (DEM_NAME, LOG_NAME, START_NAME, GOAL_NAME, GEOID_NAME, *_OPTS_NAME), given on the command line or
+# in flights/NAME.mk, each defaulting to the variable without suffix; its outputs go to $(OUTROOT)/NAME.
+# The flight "sample" is the shipped sample into $(OUT), so `make pipelines` = `make pipeline`.
+FLIGHTS ?= sample
+OUTROOT ?= out
+-include $(wildcard flights/*.mk)
+
+pipelines: $(addprefix pipeline-,$(FLIGHTS))
+	@echo "pipelines done: $(FLIGHTS)" >&2
+
+pipeline-%: | $(STAMP)
+	$(MAKE) --no-print-directory pipeline \
+	    OUT="$(if $(filter sample,$*),$(OUT),$(OUTROOT)/$*)" \
+	    DEM="$(or $(DEM_$*),$(DEM))" LOG="$(or $(LOG_$*),$(LOG))" \
+	    START="$(or $(START_$*),$(START))" GOAL="$(or $(GOAL_$*),$(GOAL))" GEOID="$(or $(GEOID_$*),$(GEOID))" \
+	    PLAN_GLOBAL_OPTS="$(or $(PLAN_GLOBAL_OPTS_$*),$(PLAN_GLOBAL_OPTS))" \
+	    RISKMAP_OPTS="$(or $(RISKMAP_OPTS_$*),$(RISKMAP_OPTS))" \
+	    PLAN_LOCAL_OPTS="$(or $(PLAN_LOCAL_OPTS_$*),$(PLAN_LOCAL_OPTS))"
 
 # 1. strategic planner: DEM -> route
 $(OUT)/route.geojson: $(DEM) | $(STAMP)

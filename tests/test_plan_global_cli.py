@@ -47,10 +47,10 @@ def test_end_to_end_outputs(dem_tif, tmp_path):
     doc = json.loads((out / "route.geojson").read_text())
     assert doc["type"] == "FeatureCollection" and doc["properties"]["crs"] == "EPSG:32610"
     kinds = [f["properties"]["kind"] for f in doc["features"]]
-    assert kinds[0] == "path" and set(kinds[1:]) == {"waypoint"}
+    assert kinds[0] == "path" and set(kinds[1:]) == {"waypoint", "path_vertex"}
     line = np.array(doc["features"][0]["geometry"]["coordinates"])
     assert line.shape[1] == 2 and np.all(np.abs(line[:, 0] + 122.3) < 0.2)
-    wp = [f["properties"] for f in doc["features"][1:]]
+    wp = [f["properties"] for f in doc["features"] if f["properties"]["kind"] == "waypoint"]
     for p in wp[:-1]:
         assert p["min_clearance_m"] >= 50 - 0.01 and p["leg_length_m"] > 0
         assert {"x", "y", "alt_amsl_m", "terrain_m"} <= set(p)

@@ -9,6 +9,7 @@ from click.testing import CliRunner
 from uavnav.cli.main import cli
 
 from uavnav.grid import GridSpec
+from uavnav.io.localpath import read_local_geojson
 from uavnav.io.riskmap_tif import write_riskmap
 from uavnav.io.route import Route, read_route, write_route
 
@@ -56,8 +57,7 @@ def test_plan_local_end_to_end(tmp_path):
     path = next(f for f in doc["features"] if f["properties"]["kind"] == "path")
     lon, lat = np.array(path["geometry"]["coordinates"]).T
     assert np.all((-123.0 < lon) & (lon < -122.0)) and np.all((37.0 < lat) & (lat < 37.5))
-    p = path["properties"]
-    xyz = np.column_stack([p["x"], p["y"], p["alt_amsl_m"]])
+    xyz = read_local_geojson(out / "local.geojson").xyz
     kij = spec.world_to_index(xyz)
     assert spec.contains_index(kij).all()
     assert (risk[tuple(kij.T)] <= 0.8).all()  # never through the building or the ground
@@ -66,8 +66,7 @@ def test_plan_local_end_to_end(tmp_path):
     assert np.allclose(xyz[-1], [spec.west + 277.5, spec.north - 27.5, 140.0], atol=3.0)
     # the altitude term brings the path down towards 40 m above the flat ground between waypoints
     assert abs(np.median(xyz[:, 2]) - 140.0) <= 5.0
-    cells = next(f for f in doc["features"] if f["properties"]["kind"] == "cells")["properties"]
-    assert max(cells["risk"]) <= 0.8
+    assert max(f["properties"]["risk"] for f in doc["features"] if f["properties"]["kind"] == "cell") <= 0.8
     s = doc["properties"]["summary"]
     assert s["max_risk_crossed"] <= 0.8 and s["min_clearance_m"] > 0
     # local.geojson reads back as a route (same schema)
@@ -189,9 +188,7 @@ def test_plan_local_on_the_samples_with_a_real_riskmap_mcap(tmp_path, samples):
                "--replay", tmp_path / "riskmap.mcap"])
     assert res.exit_code == 0, res.output
     assert res.output.count("replay t=") >= 3
-    doc = json.loads((tmp_path / "local.geojson").read_text())
-    p = next(f for f in doc["features"] if f["properties"]["kind"] == "path")["properties"]
-    xyz = np.column_stack([p["x"], p["y"], p["alt_amsl_m"]])
+    xyz = read_local_geojson(tmp_path / "local.geojson").xyz
     terrain, obstacle = tr.occupancy(spec, supersample=4)
     kij = spec.world_to_index(xyz)
     assert spec.contains_index(kij).all()

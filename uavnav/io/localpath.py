@@ -13,12 +13,18 @@
                   generator                "uavnav plan-local"
                   replans                  one entry per replanned snapshot (only with a replay)
       features:
-        LineString, kind = "path"      the timed trajectory; positions 3D (ellipsoidal height,
-                    m) when the geoid offset is known, else 2D; properties x, y (m, planning
-                    CRS), alt_amsl_m (m AMSL), t_s (s), speed_mps (m/s)
-        Point,      kind = "waypoint"  the trajectory's vertices (route schema: index, x, y,
+        LineString, kind = "path"         the timed trajectory; positions 3D (lon, lat,
+                    ellipsoidal height in m) when the geoid offset is known, else 2D;
+                    properties vertices, length_m (scalars, as in the route schema)
+        Point,      kind = "waypoint"     the trajectory's vertices (route schema: index, x, y,
                     alt_amsl_m) with stop_and_turn (bool)
-        MultiPoint, kind = "cells"     the DP's cells: k, i, j, x, y, alt_amsl_m, risk
+        Point,      kind = "path_vertex"  one per trajectory sample, in order: index, x, y (m,
+                    planning CRS), alt_amsl_m (m AMSL), t_s (s), speed_mps (m/s)
+        Point,      kind = "cell"         one per DP cell, in order: index, k, i, j (risk-map
+                    indices), x, y, alt_amsl_m (its centre), risk (R)
+
+Points are 2D (lon, lat) with the altitude in ``alt_amsl_m``; each property has one type per
+geometry kind (GIS-ready; :func:`uavnav.io.route.write_gpkg` writes the same layers).
 
 ``local.csv``: one row per trajectory sample, columns ``t`` (s), ``x``, ``y`` (m, planning
 CRS), ``z`` (m AMSL), ``lat``, ``lon`` (degrees WGS 84), ``alt`` (m AMSL), ``speed`` (m/s).
@@ -38,12 +44,15 @@ from uavnav.geo import crs_to_lonlat
 from uavnav.grid import GridSpec
 from uavnav.io.route import (
     feature_collection,
+    features_of_kind,
     load_geojson,
     path_feature,
-    rounded,
+    point_features,
     route_from_geojson,
+    vertex_columns,
     waypoint_features,
     write_geojson,
+    write_gpkg,
 )
 
 GENERATOR = "uavnav plan-local"
@@ -111,23 +120,17 @@ def local_path_to_geojson(lp: LocalPath) -> dict:
     vlon, vlat = lp.lonlat(lp.vertices)
     clon, clat = lp.lonlat(lp.cells_xyz)
     height = None if geoid is None else lp.xyz[:, 2] + geoid
-    feats = [path_feature(lon, lat, lp.xyz[:, 0], lp.xyz[:, 1], height,
-                          {"alt_amsl_m": rounded(lp.xyz[:, 2], 2), "t_s": rounded(lp.t),
-                           "speed_mps": rounded(lp.speed)})]
+    feats = [path_feature(lon, lat, lp.xyz[:, 0], lp.xyz[:, 1], height)]
     stops = set(lp.stops)
     feats += waypoint_features(vlon, vlat, lp.vertices,
                                [{"stop_and_turn": n in stops} for n in range(len(lp.vertices))])
-    cells = np.asarray(lp.cells)
-    feats.append({
-        "type": "Feature",
-        "geometry": {"type": "MultiPoint",
-                     "coordinates": [[round(float(a), 8), round(float(b), 8)]
-                                     for a, b in zip(clon, clat, strict=True)]},
-        "properties": {"kind": "cells", "k": cells[:, 0].tolist(), "i": cells[:, 1].tolist(),
-                       "j": cells[:, 2].tolist(), "x": rounded(lp.cells_xyz[:, 0]),
-                       "y": rounded(lp.cells_xyz[:, 1]), "alt_amsl_m": rounded(lp.cells_xyz[:, 2], 2),
-                       "risk": rounded(lp.cells_risk, 4)},
-    })
+    feats += point_features("path_vertex", lon, lat, {
+        "x": lp.xyz[:, 0], "y": lp.xyz[:, 1], "alt_amsl_m": lp.xyz[:, 2], "t_s": lp.t, "speed_mps": lp.speed})
+    cells = np.asarray(lp.cells, np.int64).reshape(-1, 3)
+    feats += point_features("cell", clon, clat, {
+        "k": cells[:, 0], "i": cells[:, 1], "j": cells[:, 2],
+        "x": lp.cells_xyz[:, 0], "y": lp.cells_xyz[:, 1], "alt_amsl_m": lp.cells_xyz[:, 2],
+        "risk": lp.cells_risk})
     props = {
         "coordinates_height": ("ellipsoidal = AMSL + geoid_offset_m" if geoid is not None else "none (2D)"),
         "geoid_offset_m": geoid,
@@ -146,6 +149,12 @@ def local_path_to_geojson(lp: LocalPath) -> dict:
 def write_local_geojson(path: str | os.PathLike, lp: LocalPath) -> None:
     """Write ``local.geojson`` atomically."""
     write_geojson(path, local_path_to_geojson(lp))
+
+
+def write_local_gpkg(path: str | os.PathLike, lp: LocalPath) -> None:
+    """Write ``local.gpkg``: the layers ``path``, ``waypoint``, ``path_vertex``, ``cell`` of
+    ``local.geojson`` (:func:`uavnav.io.route.write_gpkg`), atomically."""
+    write_gpkg(path, local_path_to_geojson(lp))
 
 
 def write_local_csv(path: str | os.PathLike, lp: LocalPath) -> None:
@@ -175,20 +184,32 @@ def read_local_geojson(path: str | os.PathLike) -> LocalPath:
         g = props["grid"]
         spec = GridSpec(props["crs"], g["west"], g["north"], g["z_bottom"], g["cell"],
                         g["nx"], g["ny"], g["nz"])
-        kinds = {f["properties"].get("kind"): f["properties"] for f in doc["features"]}
-        p, c = kinds["path"], kinds["cells"]
+        p = vertex_columns(doc, ("x", "y", "alt_amsl_m", "t_s", "speed_mps"))
+        if p is None:
+            raise KeyError("path")
+        c = _cell_columns(doc)
         return LocalPath(
-            spec=spec, t=np.asarray(p["t_s"], float),
-            xyz=np.column_stack([p["x"], p["y"], p["alt_amsl_m"]]).astype(float),
-            speed=np.asarray(p["speed_mps"], float), vertices=route.xyz,
+            spec=spec, t=p["t_s"], xyz=np.column_stack([p["x"], p["y"], p["alt_amsl_m"]]),
+            speed=p["speed_mps"], vertices=route.xyz,
             stops=[n for n, w in enumerate(route.waypoint_props) if w.get("stop_and_turn")],
-            cells=np.column_stack([c["k"], c["i"], c["j"]]).astype(np.int64),
-            cells_xyz=np.column_stack([c["x"], c["y"], c["alt_amsl_m"]]).astype(float),
+            cells=np.column_stack([c["k"], c["i"], c["j"]]).astype(np.int64).reshape(-1, 3),
+            cells_xyz=np.column_stack([c["x"], c["y"], c["alt_amsl_m"]]).astype(float).reshape(-1, 3),
             cells_risk=np.asarray(c["risk"], float), geoid_offset=props.get("geoid_offset_m"),
             summary=props.get("summary", {}), parameters=props.get("parameters", {}),
             notes=props.get("notes", []), replans=props.get("replans", []))
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path} is not a uavnav local path (missing {exc})") from exc
+
+
+def _cell_columns(doc: dict) -> dict[str, list]:
+    """The DP cells' columns (k, i, j, x, y, alt_amsl_m, risk) from the ``cell`` points (or the
+    earlier schema's ``cells`` MultiPoint with lists)."""
+    names = ("k", "i", "j", "x", "y", "alt_amsl_m", "risk")
+    for f in doc["features"]:
+        if f["properties"].get("kind") == "cells":
+            return {n: f["properties"][n] for n in names}
+    cells = features_of_kind(doc, "cell")
+    return {n: [f["properties"][n] for f in cells] for n in names}
 
 
 def read_local_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:

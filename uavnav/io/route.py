@@ -1,4 +1,4 @@
-"""The strategic route file (``route.geojson``): schema, reader and writer.
+"""The strategic route file (``route.geojson``): schema, reader and writer; GeoPackage export.
 
 Schema (RFC 7946, coordinates WGS 84 lon/lat in degrees)::
 
@@ -7,14 +7,22 @@ Schema (RFC 7946, coordinates WGS 84 lon/lat in degrees)::
                   vertical_datum e.g. "orthometric (DEM heights, AMSL)"
                   agl_m          clearance requested above the highest terrain per leg
       features:
-        LineString, properties.kind = "path"      the refined path (2D lon/lat) with
-                    properties.x, properties.y    lists of planning-CRS coordinates
-        Point,      properties.kind = "waypoint"  one per waypoint, in order, with
+        LineString, properties.kind = "path"         the refined path (2D lon/lat); properties
+                    vertices (count), length_m (planar length in the planning CRS)
+        Point,      properties.kind = "waypoint"     one per waypoint, in order, with
                     index, x, y, alt_amsl_m (flight altitude, metres AMSL),
                     terrain_m, leg_length_m, min_clearance_m (of the leg leaving it)
+        Point,      properties.kind = "path_vertex"  one per vertex of the path, in order:
+                    index, x, y (planning CRS, m)
 
-RFC 7946 positions may carry an altitude, which it defines as ellipsoidal; uavnav keeps
-positions 2D and gives the AMSL altitude in ``alt_amsl_m`` instead.
+Every property has one JSON type per geometry kind (numbers are numbers, never lists), so
+GDAL/QGIS type each field once; the per-vertex values of the path are its ``path_vertex``
+points. RFC 7946 positions may carry an altitude, which it defines as ellipsoidal; the route
+keeps positions 2D and gives the AMSL altitude in ``alt_amsl_m`` instead.
+
+:func:`write_gpkg` writes the same features as a GeoPackage with one named layer per
+``kind`` (``path``, ``waypoint``, ``path_vertex``, ...), geometries in WGS 84 (EPSG:4326),
+through GDAL (pyogrio): QGIS opens each as its own layer.
 """
 
 from __future__ import annotations
@@ -22,11 +30,12 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from uavnav.errors import InputError
-from uavnav.fileio import atomic_open
+from uavnav.fileio import atomic_open, atomic_path
 from uavnav.geo import crs_to_lonlat
 
 
@@ -74,17 +83,61 @@ def rounded(values, n: int = 3) -> list[float]:
 
 def path_feature(lon, lat, x, y, height=None, props: dict | None = None) -> dict:
     """The ``kind = "path"`` LineString: WGS 84 positions (with ``height`` m, when given, as the
-    third coordinate) and the planning-CRS ``x``, ``y`` (metres) as properties, then ``props``."""
+    third coordinate); properties ``vertices``, ``length_m`` (planar, from the planning-CRS
+    ``x``, ``y`` in metres), then ``props`` (scalars only)."""
     if height is None:
         coords = [[round(float(a), 8), round(float(b), 8)] for a, b in zip(lon, lat, strict=True)]
     else:
         coords = [[round(float(a), 8), round(float(b), 8), round(float(h), 2)]
                   for a, b, h in zip(lon, lat, height, strict=True)]
+    length = float(np.hypot(np.diff(np.asarray(x, float)), np.diff(np.asarray(y, float))).sum())
     return {
         "type": "Feature",
         "geometry": {"type": "LineString", "coordinates": coords},
-        "properties": {"kind": "path", "x": rounded(x), "y": rounded(y), **(props or {})},
+        "properties": {"kind": "path", "vertices": len(coords), "length_m": round(length, 3),
+                       **(props or {})},
     }
+
+
+def point_features(kind: str, lon, lat, columns: dict) -> list[dict]:
+    """One ``kind`` Point per row: properties ``kind``, ``index`` (0, 1, ...), then one scalar per
+    column of ``columns`` (name -> (n,) values; floats are rounded to 3 decimals, ints and bools kept)."""
+    feats = []
+    for i in range(len(lon)):
+        p = {"kind": kind, "index": i}
+        for name, vals in columns.items():
+            v = vals[i]
+            if isinstance(v, (bool, np.bool_)):
+                p[name] = bool(v)
+            elif isinstance(v, (int, np.integer)):
+                p[name] = int(v)
+            else:
+                p[name] = round(float(v), 4 if name == "risk" else 3)
+        feats.append({"type": "Feature",
+                      "geometry": {"type": "Point", "coordinates": [round(float(lon[i]), 8),
+                                                                    round(float(lat[i]), 8)]},
+                      "properties": p})
+    return feats
+
+
+def features_of_kind(doc: dict, kind: str) -> list[dict]:
+    """The features of ``doc`` of ``properties.kind`` ``kind``, sorted by ``index`` if they have one."""
+    feats = [f for f in doc["features"] if f["properties"].get("kind") == kind]
+    if feats and "index" in feats[0]["properties"]:
+        feats.sort(key=lambda f: f["properties"]["index"])
+    return feats
+
+
+def vertex_columns(doc: dict, names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+    """The path's per-vertex values ``names`` as (M,) float arrays (from the ``path_vertex`` points;
+    files before them kept the values as lists on the path), or None when the file has no path."""
+    verts = features_of_kind(doc, "path_vertex")
+    if verts:
+        return {n: np.array([f["properties"][n] for f in verts], float) for n in names}
+    for f in doc["features"]:  # the earlier schema: per-vertex lists on the LineString
+        if f["properties"].get("kind") == "path" and isinstance(f["properties"].get("x"), list):
+            return {n: np.asarray(f["properties"][n], float) for n in names}
+    return None
 
 
 def waypoint_features(lon, lat, xyz, props: list[dict] | None = None) -> list[dict]:
@@ -132,11 +185,14 @@ def load_geojson(path: str | os.PathLike, what: str) -> dict:
 def route_to_geojson(route: Route) -> dict:
     """Build the GeoJSON dict for ``route`` (see module docstring for the schema)."""
     feats = []
+    vertices = []
     if route.path_xy is not None and len(route.path_xy) >= 2:
-        lon, lat = crs_to_lonlat(route.crs, route.path_xy[:, 0], route.path_xy[:, 1])
-        feats.append(path_feature(lon, lat, route.path_xy[:, 0], route.path_xy[:, 1]))
+        px, py = route.path_xy[:, 0], route.path_xy[:, 1]
+        plon, plat = crs_to_lonlat(route.crs, px, py)
+        feats.append(path_feature(plon, plat, px, py))
+        vertices = point_features("path_vertex", plon, plat, {"x": px, "y": py})
     lon, lat = crs_to_lonlat(route.crs, route.xy[:, 0], route.xy[:, 1])
-    feats += waypoint_features(lon, lat, route.xyz, route.waypoint_props)
+    feats += waypoint_features(lon, lat, route.xyz, route.waypoint_props) + vertices
     return feature_collection(route.crs, feats, route.props)
 
 
@@ -166,14 +222,11 @@ def route_from_geojson(doc: dict, path: str | os.PathLike = "<route>") -> Route:
     """
     try:
         crs = doc["properties"]["crs"]
-        wps = [f for f in doc["features"] if f["properties"].get("kind") == "waypoint"]
-        wps.sort(key=lambda f: f["properties"]["index"])
+        wps = features_of_kind(doc, "waypoint")
         xy = np.array([[f["properties"]["x"], f["properties"]["y"]] for f in wps], dtype=float)
         alt = np.array([f["properties"]["alt_amsl_m"] for f in wps], dtype=float)
-        path_xy = None
-        for f in doc["features"]:
-            if f["properties"].get("kind") == "path":
-                path_xy = np.column_stack([f["properties"]["x"], f["properties"]["y"]]).astype(float)
+        cols = vertex_columns(doc, ("x", "y"))
+        path_xy = None if cols is None else np.column_stack([cols["x"], cols["y"]])
         extra = [
             {k: v for k, v in f["properties"].items() if k not in ("kind", "index", "x", "y", "alt_amsl_m")}
             for f in wps
@@ -184,3 +237,43 @@ def route_from_geojson(doc: dict, path: str | os.PathLike = "<route>") -> Route:
     if len(xy) < 2:
         raise InputError(f"{path}: a route needs at least two waypoints, found {len(xy)}")
     return Route(crs=crs, xy=xy, alt_amsl=alt, path_xy=path_xy, waypoint_props=extra, props=props)
+
+
+def write_gpkg(path: str | os.PathLike, doc: dict) -> None:
+    """Write the features of a uavnav GeoJSON dict as a GeoPackage, atomically.
+
+    One layer per feature ``kind`` (layer name = the kind), each of one geometry type, in
+    WGS 84 (EPSG:4326; 3D where the GeoJSON positions are); the fields are the features'
+    properties (one type each, null where a feature lacks one). The collection's scalar
+    properties (``crs``, ``vertical_datum``, ...) go to the GeoPackage's metadata.
+    """
+    import pyogrio.raw
+    import shapely
+
+    kinds: dict[str, list[dict]] = {}
+    for f in doc["features"]:
+        kinds.setdefault(f["properties"]["kind"], []).append(f)
+    meta = {k: str(v) for k, v in doc.get("properties", {}).items() if not isinstance(v, (dict, list))}
+    with atomic_path(path) as tmp:
+        Path(tmp).unlink(missing_ok=True)  # GDAL creates the GeoPackage itself
+        for n, (kind, feats) in enumerate(kinds.items()):
+            geoms = [shapely.geometry.shape(f["geometry"]) for f in feats]
+            names = [k for k in dict.fromkeys(k for f in feats for k in f["properties"]) if k != "kind"]
+            data, masks = [], []
+            for name in names:
+                vals = [f["properties"].get(name) for f in feats]
+                present = [v for v in vals if v is not None]
+                if present and all(isinstance(v, bool) for v in present):
+                    arr = np.array([bool(v) for v in [False if v is None else v for v in vals]])
+                elif present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+                    arr = np.array([0 if v is None else v for v in vals], np.int64)
+                elif present and all(isinstance(v, (int, float)) for v in present):
+                    arr = np.array([np.nan if v is None else v for v in vals], np.float64)
+                else:
+                    arr = np.array(["" if v is None else str(v) for v in vals], dtype=object)
+                data.append(arr)
+                masks.append(np.array([v is None for v in vals]))
+            gtype = geoms[0].geom_type + (" Z" if any(g.has_z for g in geoms) else "")
+            pyogrio.raw.write(os.fspath(tmp), shapely.to_wkb(geoms), data, names, field_mask=masks,
+                              layer=kind, driver="GPKG", geometry_type=gtype, crs="EPSG:4326",
+                              append=n > 0, dataset_metadata=meta if n == 0 else None)
