@@ -86,6 +86,9 @@ output_opt = click.option("-o", "--output", type=click.Path(dir_okay=False), req
                           help="Output file (written atomically).")
 png_opt = click.option("--png", type=click.Path(dir_okay=False), default=None,
                        help="Also write a figure (PNG) to this path.")
+gpkg_opt = click.option("--gpkg", type=click.Path(dir_okay=False), default=None,
+                        help="Also write the GeoJSON's features as a GeoPackage: one named layer per kind "
+                             "(path, waypoint, path_vertex, ...), WGS 84, one type per field.")
 seed_opt = click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 
 

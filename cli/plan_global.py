@@ -10,6 +10,7 @@ from .options import (
     agl_opt,
     echo,
     floats_callback,
+    gpkg_opt,
     handle_errors,
     mission_options,
     output_opt,
@@ -64,6 +65,10 @@ _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
                    "speed, the waypoints, then --end (altitudes per --altitude-frame).")
 @click.option("--wpl", type=click.Path(dir_okay=False), default=None,
               help="Also write the same mission as a 'QGC WPL 110' .waypoints file (home as item 0).")
+@click.option("--geofence/--no-geofence", default=True, show_default=True,
+              help="Put the planning corridor around the refined path (--corridor cells of the finest "
+                   "level) in the --qgc-plan as an inclusion geofence.")
+@gpkg_opt
 @png_opt
 @click.option("--png-levels", default=None, metavar="J1,J2,...",
               callback=floats_callback(None, "levels J1,J2,..."),
@@ -72,7 +77,7 @@ _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
 @handle_errors
 def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, refine_to, corridor, agl,
                 climb_weight, simplify, max_spacing, band, z_units, assume_crs, planning_crs, output,
-                qgc_plan, wpl, png, png_levels, mission) -> None:
+                qgc_plan, wpl, geofence, gpkg, png, png_levels, mission) -> None:
     """Plan a strategic route over a DEM (paper §3, eq. 1).
 
     \b
@@ -96,7 +101,8 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
                               max_spacing=max_spacing, band=band, z_units=z_units, assume_crs=assume_crs,
                               planning_crs=planning_crs)
     outputs = GlobalPlanOutputs(route=output, qgc_plan=qgc_plan, wpl=wpl, png=png,
-                                png_levels=tuple(int(v) for v in png_levels or ()), mission=mission)
+                                png_levels=tuple(int(v) for v in png_levels or ()), mission=mission,
+                                gpkg=gpkg, geofence=geofence)
     if sys.stderr.isatty():  # the bar only where a person watches (no stray label in logs)
         with progress(length=1, label="coarse model (DEM rows)") as bar:
             def tick(done, total):

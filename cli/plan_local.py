@@ -9,6 +9,7 @@ from .options import (
     echo,
     floats_callback,
     geoid_offset_opt,
+    gpkg_opt,
     handle_errors,
     mission_options,
     output_opt,
@@ -30,6 +31,7 @@ FLAGS = {"alpha": "--discount", "threshold": "--risk-threshold", "per": "--cost-
                    "lat, lon (deg WGS 84), alt (m AMSL), speed (m/s).")
 @click.option("--qgc-plan", type=click.Path(dir_okay=False), default=None,
               help="Also write a QGroundControl .plan of the trajectory's vertices (AMSL, absolute).")
+@gpkg_opt
 @png_opt
 @click.option("--start", default=None, metavar="X,Y,Z | LON,LAT",
               callback=floats_callback((2, 3), "X,Y,Z (map frame, m) or LON,LAT (degrees)"),
@@ -76,7 +78,7 @@ FLAGS = {"alpha": "--discount", "threshold": "--risk-threshold", "per": "--cost-
                    "then, warm-started; reports latency and where the plan changed.")
 @mission_options(cruise_speed=False)
 @handle_errors(flags=FLAGS)
-def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start, risk_threshold, agl,
+def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, gpkg, png, start, risk_threshold, agl,
                cost_form, k_r, k_l, k_h, k_e, k_t, discount, slip, cruise_speed, max_accel,
                min_turn_radius, dt, geoid_offset, replay, mission) -> None:
     """Plan the local path between the route's waypoints on the risk map (paper §4).
@@ -104,7 +106,7 @@ def plan_local(riskmap_path, route_path, output, csv_path, qgc_plan, png, start,
                                 cruise_speed=cruise_speed, max_accel=max_accel,
                                 min_turn_radius=min_turn_radius, dt=dt, geoid_offset=geoid_offset)
     res = lp.plan_local(riskmap_path, route_path, config, start=start, output=output, csv_path=csv_path,
-                        qgc_plan=qgc_plan, png=png, replay_path=replay, mission=mission,
+                        qgc_plan=qgc_plan, gpkg=gpkg, png=png, replay_path=replay, mission=mission,
                         log=lambda m: echo(f"plan-local: {m}"))
     spec, traj, s = res.spec, res.trajectory, res.summary
     lo, hi = res.height_above_ground

@@ -18,6 +18,9 @@ Home is the ground under the start (m AMSL, from the DEM). Altitude frames:
   terrain", mode 3): ``Altitude`` is the height above the terrain, ``AMSLAltAboveTerrain`` and
   the MAVLink altitude the AMSL value (``MAV_FRAME_GLOBAL``), so any firmware flies it.
 
+A ``.plan`` may carry a geofence: one inclusion polygon (:func:`corridor_fence`, e.g. the
+strategic planner's corridor around its path), which QGC uploads with the mission.
+
 All heights are metres; AMSL means the DEM's vertical datum (orthometric). MAVLink command,
 frame, autopilot and vehicle numbers come from pymavlink's ``common`` dialect, and the
 ``.waypoints`` file is written by pymavlink's own ``MAVWPLoader``.
@@ -162,8 +165,58 @@ def _json_num(v: float, nd: int):
     return None if not math.isfinite(v) else round(float(v), nd)
 
 
-def qgc_plan(path: MissionPath, settings: MissionSettings) -> dict:
-    """The mission as a QGroundControl plan (the JSON object of a ``.plan`` file)."""
+def corridor_fence(path_xy: np.ndarray, half_width: float, crs: str, tolerance: float | None = None
+                   ) -> np.ndarray:
+    """The corridor of half-width ``half_width`` (m) around a path, as a geofence polygon.
+
+    Parameters
+    ----------
+    path_xy : ndarray (M, 2)
+        The path, metres in the projected ``crs``.
+    half_width : float
+        Distance from the path to the fence, metres (> 0).
+    crs : str
+        The path's CRS.
+    tolerance : float, optional
+        Simplification tolerance (m) of the buffer's outline; default 5 % of ``half_width``.
+
+    Returns
+    -------
+    ndarray (K, 2)
+        The outline's vertices, WGS 84 (lon, lat) degrees, counter-clockwise, not closed. The
+        buffer is GEOS's (shapely), round caps and joins; simplified so that the fence stays
+        within ``tolerance`` of the exact buffer.
+    """
+    import shapely
+
+    from uavnav.geo import crs_to_lonlat
+
+    if not (math.isfinite(half_width) and half_width > 0):
+        raise ConfigError("fence_half_width", f"must be > 0 m, got {half_width}")
+    xy = np.asarray(path_xy, float)
+    geom = shapely.LineString(xy) if len(xy) > 1 else shapely.Point(xy[0])
+    poly = geom.buffer(half_width, quad_segs=8)
+    poly = shapely.simplify(poly, 0.05 * half_width if tolerance is None else tolerance)
+    poly = shapely.geometry.polygon.orient(poly, 1.0)
+    ring = np.asarray(poly.exterior.coords)[:-1]
+    lon, lat = crs_to_lonlat(crs, ring[:, 0], ring[:, 1])
+    return np.column_stack([lon, lat])
+
+
+def qgc_fence(fence: np.ndarray | None) -> dict:
+    """The ``geoFence`` object of a ``.plan``: ``fence`` (K, 2) lon/lat as one inclusion polygon."""
+    polygons = []
+    if fence is not None:
+        polygons.append({"inclusion": True, "version": 1,
+                         "polygon": [[round(float(la), 8), round(float(lo), 8)] for lo, la in fence]})
+    return {"circles": [], "polygons": polygons, "version": 2}
+
+
+def qgc_plan(path: MissionPath, settings: MissionSettings, fence: np.ndarray | None = None) -> dict:
+    """The mission as a QGroundControl plan (the JSON object of a ``.plan`` file).
+
+    ``fence`` (K, 2), WGS 84 lon/lat degrees (:func:`corridor_fence`): the plan's inclusion geofence.
+    """
     items = []
     for seq, it in enumerate(mission_items(path, settings), start=1):
         p = list(it.params)
@@ -183,7 +236,7 @@ def qgc_plan(path: MissionPath, settings: MissionSettings) -> dict:
     hover = float(settings.cruise_speed)
     return {
         "fileType": "Plan",
-        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "geoFence": qgc_fence(fence),
         "groundStation": "QGroundControl",
         "mission": {
             "cruiseSpeed": float(settings.cruise_speed),
@@ -201,9 +254,10 @@ def qgc_plan(path: MissionPath, settings: MissionSettings) -> dict:
     }
 
 
-def write_qgc_plan(dest: str | os.PathLike, path: MissionPath, settings: MissionSettings) -> None:
-    """Write :func:`qgc_plan` to ``dest`` atomically."""
-    plan = qgc_plan(path, settings)
+def write_qgc_plan(dest: str | os.PathLike, path: MissionPath, settings: MissionSettings,
+                   fence: np.ndarray | None = None) -> None:
+    """Write :func:`qgc_plan` (with the geofence ``fence``, when given) to ``dest`` atomically."""
+    plan = qgc_plan(path, settings, fence)
     with atomic_open(dest, "w") as fh:
         json.dump(plan, fh, indent=2)
         fh.write("\n")

@@ -29,8 +29,8 @@ from uavnav.errors import ConfigError, InputError, NoPathError
 from uavnav.fileio import OutputSet
 from uavnav.geo import as_crs, crs_to_lonlat, crs_to_string
 from uavnav.io.dem import Dem
-from uavnav.io.missions import MissionPath, MissionSettings, write_qgc_plan, write_wpl
-from uavnav.io.route import write_route
+from uavnav.io.missions import MissionPath, MissionSettings, corridor_fence, write_qgc_plan, write_wpl
+from uavnav.io.route import route_to_geojson, write_gpkg, write_route
 from uavnav.strategic.planner import DEFAULT_WEIGHTS, Plan, plan_route
 
 MAX_WEIGHT = 1e6
@@ -106,9 +106,11 @@ class GlobalPlanOutputs:
     png: str | os.PathLike | None = None
     png_levels: tuple[int, ...] = field(default_factory=tuple)
     mission: MissionSettings = field(default_factory=MissionSettings)
+    gpkg: str | os.PathLike | None = None
+    geofence: bool = True  # the .plan carries the planning corridor as an inclusion geofence
 
     def paths(self) -> list[str | os.PathLike]:
-        return [p for p in (self.png, self.qgc_plan, self.wpl, self.route) if p]
+        return [p for p in (self.png, self.qgc_plan, self.wpl, self.gpkg, self.route) if p]
 
 
 @dataclass(frozen=True)
@@ -291,6 +293,11 @@ def _reprojection_reason(dem: Dem, planning_crs: str | None) -> str | None:
     return "rotated/flipped raster"
 
 
+def corridor_half_width(plan: Plan, config: GlobalPlanConfig, dem: Dem) -> float:
+    """Half-width (m) of the planning corridor of the finest level: ``config.corridor`` cells of it."""
+    return float(config.corridor * 2 ** plan.levels[-1].level * max(abs(dem.dx), abs(dem.dy)))
+
+
 class _RowCounter:
     """Turns the planner's per-strip row increments into ``progress(done, total)`` calls."""
 
@@ -356,13 +363,19 @@ def plan_global(dem_path: str | os.PathLike, start: tuple[float, float], goal: t
                 mission = MissionPath(lon=lon, lat=lat, alt_amsl=r.alt_amsl, home_amsl=float(ground[0]),
                                       terrain_amsl=ground)
                 if outputs.qgc_plan:
-                    write_qgc_plan(outputs.qgc_plan, mission, outputs.mission)
+                    fence = None
+                    if outputs.geofence:
+                        fence = corridor_fence(plan.path_xy, corridor_half_width(plan, config, dem), r.crs)
+                    write_qgc_plan(outputs.qgc_plan, mission, outputs.mission, fence)
                 if outputs.wpl:
                     write_wpl(outputs.wpl, mission, outputs.mission)
             write_route(outputs.route, r)
+            if outputs.gpkg:
+                write_gpkg(outputs.gpkg, route_to_geojson(r))
             return GlobalPlanResult(
                 plan=plan, planning_crs=pcrs, planning_crs_name=pname,
                 reprojection=_reprojection_reason(dem, config.planning_crs),
                 dem_shape=(dem.height, dem.width), dem_cell=(dem.dx, dem.dy), z_units=dem.z_units,
                 safety=safety,
-                written=[str(p) for p in (outputs.route, outputs.qgc_plan, outputs.wpl, outputs.png) if p])
+                written=[str(p) for p in (outputs.route, outputs.gpkg, outputs.qgc_plan, outputs.wpl,
+                                          outputs.png) if p])

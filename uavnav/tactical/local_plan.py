@@ -25,7 +25,7 @@ from uavnav.errors import ConfigError, InputError
 from uavnav.fileio import OutputSet
 from uavnav.geo import as_crs, crs_to_lonlat, lonlat_to_crs
 from uavnav.grid import GridSpec
-from uavnav.io.localpath import LocalPath, write_local_csv, write_local_geojson
+from uavnav.io.localpath import LocalPath, write_local_csv, write_local_geojson, write_local_gpkg
 from uavnav.io.missions import MissionPath, MissionSettings, write_qgc_plan
 from uavnav.io.riskmap_mcap import iter_snapshots
 from uavnav.io.riskmap_tif import read_riskmap, riskmap_paths
@@ -330,7 +330,7 @@ def replay(path, legs: list[Leg], objective_for_leg, ground: np.ndarray, spec: G
 
 
 def plan_local(riskmap_path, route_path, config: LocalPlanConfig | None = None, *, start=None,
-               output=None, csv_path=None, qgc_plan=None, png=None, replay_path=None,
+               output=None, csv_path=None, qgc_plan=None, png=None, replay_path=None, gpkg=None,
                mission: MissionSettings | None = None,
                log: Callable[[str], None] | None = None) -> LocalPlanResult:
     """Plan the local path between the route's waypoints on the risk map, and write it.
@@ -348,6 +348,8 @@ def plan_local(riskmap_path, route_path, config: LocalPlanConfig | None = None, 
         (altitude of the first waypoint).
     output, csv_path, qgc_plan, png : path, optional
         ``local.geojson``, ``local.csv``, QGroundControl ``.plan`` and figure (PNG) to write.
+    gpkg : path, optional
+        ``local.gpkg``: the GeoJSON's layers as a GeoPackage (:func:`uavnav.io.localpath.write_local_gpkg`).
     replay_path : path, optional
         ``riskmap.mcap``: replan on every snapshot (see :func:`replay`).
     log : callable, optional
@@ -371,7 +373,7 @@ def plan_local(riskmap_path, route_path, config: LocalPlanConfig | None = None, 
     if start is not None and len(start) not in (2, 3):
         raise ConfigError("start", f"must be X,Y,Z (map frame, m) or LON,LAT (degrees), got {start!r}")
     outputs = OutputSet(inputs=[*riskmap_paths(riskmap_path), route_path, replay_path])
-    for p in (output, csv_path, qgc_plan, png):
+    for p in (output, csv_path, qgc_plan, png, gpkg):
         if p is not None:
             outputs.check_target(p)
     inp = _read_inputs(riskmap_path, route_path, config, start, log)
@@ -452,6 +454,8 @@ def plan_local(riskmap_path, route_path, config: LocalPlanConfig | None = None, 
             write_local_geojson(output, local)
         if csv_path:
             write_local_csv(csv_path, local)
+        if gpkg:
+            write_local_gpkg(gpkg, local)
         if qgc_plan:
             vlon, vlat = local.lonlat(traj.vertices)
             vk = np.clip(spec.world_to_index(traj.vertices), 0, np.array(spec.shape) - 1)
