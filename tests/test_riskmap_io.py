@@ -238,3 +238,58 @@ def test_end_to_end_on_the_samples_against_simulator_truth(samples, tmp_path):
     assert np.all(data.risk[unseen & (data.prior > 0.97)] > 0.97)
     snaps = list(iter_snapshots(tmp_path / "riskmap.mcap"))
     np.testing.assert_allclose(snaps[-1].risk, data.risk, atol=0.5 / 255 + 1e-7)
+
+
+def test_riskmap_files_are_valid_cogs_with_units_descriptions_and_own_tags(tmp_path):
+    """riskmap*.tif: COGs (rio-cogeo's validator, GDAL's rules) with overviews, band units and
+    descriptions; each companion says what it holds; the max layer and the QGIS styles."""
+    import xml.etree.ElementTree as ET
+
+    from rio_cogeo.cogeo import cog_validate
+
+    from uavnav.io.riskmap_tif import RISK_COLORS, companion_paths, riskmap_paths, write_riskmap
+
+    spec = GridSpec(CRS, W0, N0, Z0, 2.0, 300, 260, 12)  # big enough for an overview of 128-px tiles
+    rng = np.random.default_rng(3)
+    risk = rng.uniform(0, 1, spec.shape).astype(np.float32)
+    prior = np.full(spec.shape, 0.3, np.float32)
+    ground = np.full((spec.ny, spec.nx), Z0 + 5.0, np.float32)
+    ground[:, :10] = np.nan
+    write_riskmap(tmp_path / "riskmap.tif", risk, prior, ground, spec,
+                  {"UAVNAV_CONTENT": "posterior R (test)", "UAVNAV_XI": 2.0}, flight_level=Z0 + 15.0)
+    rp, pp, gp = riskmap_paths(tmp_path / "riskmap.tif")
+    mp, rq, mq = companion_paths(tmp_path / "riskmap.tif")
+    for f in (rp, pp, gp, mp):
+        valid, errors, _warnings = cog_validate(str(f))
+        assert valid and not errors, (f, errors)
+        with rasterio.open(f) as src:
+            assert src.overviews(1), f
+            assert all(src.block_shapes[b] == (128, 128) for b in range(src.count))
+    with rasterio.open(rp) as src:
+        assert src.units == ("1",) * spec.nz and src.descriptions[0] == f"risk R at z={Z0 + 1.0:.2f} m AMSL"
+        assert src.tags()["UAVNAV_CONTENT"] == "posterior R (test)" and src.tags()["UAVNAV_FLIGHT_LEVEL"]
+    with rasterio.open(pp) as src:
+        assert src.tags()["UAVNAV_CONTENT"].startswith("prior") and src.tags()["UAVNAV_XI"] == "2.0"
+        assert src.descriptions[-1] == f"prior R0 at z={Z0 + 23.0:.2f} m AMSL"
+    with rasterio.open(gp) as src:
+        t = src.tags()
+        assert src.count == 1 and src.units == ("m",) and src.descriptions == ("terrain elevation (m AMSL)",)
+        assert t["UAVNAV_CONTENT"].startswith("terrain") and "UAVNAV_LAYOUT" not in t and "UAVNAV_XI" not in t
+    with rasterio.open(mp) as src:
+        mx = src.read(1)
+        assert src.units == ("1",) and "flight level" in src.descriptions[0]
+    # the max over the cells entirely above the terrain (z_bottom + 2k >= 105) with centre <= 115 m
+    zc = spec.z_centers()
+    ks = [k for k in range(spec.nz) if zc[k] - 1.0 >= Z0 + 5.0 and zc[k] <= Z0 + 15.0]
+    assert ks == [3, 4, 5, 6, 7]
+    np.testing.assert_array_equal(mx[:, 10:], risk[ks][:, :, 10:].max(axis=0))
+    np.testing.assert_array_equal(mx[:, :10], risk[: 8][:, :, :10].max(axis=0))  # no ground: all below
+    data = read_riskmap(rp)  # the companions do not disturb the reader
+    np.testing.assert_array_equal(data.risk, risk)
+    np.testing.assert_array_equal(data.ground, ground)
+    for q, band in ((rq, 8), (mq, 1)):  # flight level 115 m is in layer 7 (114-116 m)
+        root = ET.parse(q).getroot()
+        rend = root.find("pipe/rasterrenderer")
+        assert rend.get("type") == "singlebandpseudocolor" and rend.get("band") == str(band)
+        items = rend.findall("rastershader/colorrampshader/item")
+        assert [(float(i.get("value")), i.get("color")) for i in items] == list(RISK_COLORS)

@@ -6,7 +6,8 @@ updates a :class:`~uavnav.riskmap.map.RiskMap` and writes, in ``OUTDIR``:
 * ``riskmap.mcap`` — the map over time for Foxglove (:mod:`uavnav.io.riskmap_mcap`): a
   snapshot every ``snapshot_every`` s of log time and at the last frame, the camera pose
   per frame;
-* ``riskmap.tif`` (+ ``riskmap_prior.tif``, ``riskmap_ground.tif``) at the end
+* ``riskmap.tif`` (+ ``riskmap_prior.tif``, ``riskmap_ground.tif``, ``riskmap_max.tif`` below
+  the highest camera altitude, the QGIS styles) at the end
   (:func:`uavnav.io.riskmap_tif.write_riskmap`), and optionally the figure
   (:func:`uavnav.riskmap.figure.plot_riskmap`).
 
@@ -145,10 +146,13 @@ class RiskMapSink(AtomicSink):
                 "UAVNAV_FRAMES": str(self.map.frames),
                 "UAVNAV_PRIOR_FILE": "riskmap_prior.tif (R0 per cell, same layout)",
                 "UAVNAV_GROUND_FILE": "riskmap_ground.tif (terrain m AMSL per column, NaN without DEM)",
+                "UAVNAV_MAX_FILE": "riskmap_max.tif (per column, max R between the terrain and the flight "
+                                   "level; QGIS styles riskmap.qml, riskmap_max.qml)",
             }
             tags.update(self.tags)
             risk = self.map.probability()
-            write_riskmap(self.outdir / "riskmap.tif", risk, self.map.prior, self.ground, self.spec, tags)
+            write_riskmap(self.outdir / "riskmap.tif", risk, self.map.prior, self.ground, self.spec, tags,
+                          flight_level=self.flight_level())
             if self.png:
                 plot_riskmap(
                     self.png,
@@ -166,6 +170,10 @@ class RiskMapSink(AtomicSink):
         self._closed = True
         self._stack.close()
         return self.summary()
+
+    def flight_level(self) -> float | None:
+        """The highest camera altitude of the frames received (m AMSL), None before the first."""
+        return float(np.max(np.asarray(self.positions)[:, 2])) if self.positions else None
 
     def summary(self) -> dict:
         """Frames received/used, cells updated, occupied cells, snapshots, update time."""
