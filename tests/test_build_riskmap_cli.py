@@ -33,6 +33,13 @@ def read_depth_mcap(path):
     return out, meta
 
 
+def map_origin(meta) -> np.ndarray:
+    """The ``map`` frame's origin (map CRS, m) from depth.mcap's metadata."""
+    import json
+
+    return np.array(json.loads(meta["uavnav"]["map_origin"]))
+
+
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
@@ -46,7 +53,8 @@ def test_writes_depth_mcap_with_camera_stamps_and_accurate_depth(flight, tmp_pat
     assert res.exit_code == 0, res.output
     assert "14 frames" in res.output
     topics, meta = read_depth_mcap(tmp_path / "out" / "depth.mcap")
-    assert set(topics) == {"/depth/image", "/depth/std", "/depth/camera_info", "/depth/camera_pose", "/tf"}
+    assert set(topics) == {"/depth/image", "/depth/std", "/depth/camera_info", "/depth/camera_pose", "/tf",
+                           "/tf_static"}
     imgs = topics["/depth/image"]
     assert len(imgs) == len(topics["/depth/std"]) == 14
     stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in imgs]
@@ -66,11 +74,14 @@ def test_writes_depth_mcap_with_camera_stamps_and_accurate_depth(flight, tmp_pat
     assert np.isnan(np.frombuffer(imgs[0][1].data, "<f4")).all()  # first image: no depth yet
     assert (tmp_path / "p.png").stat().st_size > 10_000
     assert "tmerc" in meta["uavnav"]["map_crs"]
-    # camera pose in the local tmerc map frame: origin at (0, 0), z = h - N
+    # camera pose in the local tmerc map CRS: origin at (0, 0), z = h - N; the map frame is it
+    # translated by map_origin
+    o = map_origin(meta)
     pose = topics["/depth/camera_pose"][0][1].pose.position
     T0 = truth["T_enu_cam"][0]
-    assert pose.x == pytest.approx(T0[0, 3], abs=0.05) and pose.y == pytest.approx(T0[1, 3], abs=0.05)
-    assert pose.z == pytest.approx(T0[2, 3] + ORIGIN[2] + 32.0, abs=0.05)
+    assert pose.x + o[0] == pytest.approx(T0[0, 3], abs=0.05)
+    assert pose.y + o[1] == pytest.approx(T0[1, 3], abs=0.05)
+    assert pose.z + o[2] == pytest.approx(T0[2, 3] + ORIGIN[2] + 32.0, abs=0.05)
 
 
 def test_dem_crs_poses_and_geoid_from_egm96(flight, tmp_path):
@@ -98,7 +109,7 @@ def test_dem_crs_poses_and_geoid_from_egm96(flight, tmp_path):
     lf = LocalFrame(*ORIGIN, "EPSG:32610", n96)
     want = lf.enu_to_map(truth["T_enu_cam"][2][:3, 3].reshape(1, 3))[0]
     p = topics["/depth/camera_pose"][2][1].pose.position
-    np.testing.assert_allclose([p.x, p.y, p.z], want, atol=0.05)
+    np.testing.assert_allclose(np.array([p.x, p.y, p.z]) + map_origin(meta), want, atol=0.05)
 
 
 def test_list_shows_topics_and_roles(flight):
@@ -209,12 +220,12 @@ def test_sample_flight_end_to_end(samples, tmp_path):
     res = run(samples / "flight.mcap", "-o", tmp_path / "o", "--dem", samples / "dem.tif",
               "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "25")
     assert res.exit_code == 0, res.output
-    topics, _ = read_depth_mcap(tmp_path / "o" / "depth.mcap")
+    topics, meta = read_depth_mcap(tmp_path / "o" / "depth.mcap")
     n = len(topics["/depth/image"])
     assert n == 25
     # map-frame camera positions agree with the truth within the odometry drift (metres)
     pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                    for _, m in topics["/depth/camera_pose"]])
+                    for _, m in topics["/depth/camera_pose"]]) + map_origin(meta)
     assert np.max(np.linalg.norm(pos - truth.T_map_cam[:n, :3, 3], axis=1)) < 3.0
     m = topics["/depth/image"][-1][1]
     Z = np.frombuffer(m.data, "<f4").reshape(m.height, m.width)
@@ -242,13 +253,13 @@ def test_sample_flight_pose_corrections(samples, tmp_path):
     # none in the 1 s warm-up (10 frames); the first ones after it while the depth filter
     # converges may have too few ground-like points
     assert m and 5 <= int(m.group(1)) <= 20, res.output
-    topics, _ = read_depth_mcap(tmp_path / "o" / "depth.mcap")
+    topics, meta = read_depth_mcap(tmp_path / "o" / "depth.mcap")
     q = np.array([[m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w]
                   for _, m in topics["/depth/camera_pose"]])
     dR = Rotation.from_quat(q).inv() * Rotation.from_matrix(truth.T_map_cam[:len(q), :3, :3])
     assert np.max(np.linalg.norm(dR.as_rotvec(), axis=1)) < 4e-3  # rad
     pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                    for _, m in topics["/depth/camera_pose"]])
+                    for _, m in topics["/depth/camera_pose"]]) + map_origin(meta)
     assert np.max(np.linalg.norm(pos - truth.T_map_cam[:len(q), :3, 3], axis=1)) < 1.0
     res = run(samples / "flight.mcap", "-o", tmp_path / "o2", "--dem", samples / "dem.tif",
               "--geoid-offset", f"{truth.geoid_offset}", "--max-frames", "5", "--no-terrain-nav",

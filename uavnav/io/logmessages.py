@@ -16,17 +16,40 @@ from scipy.spatial.transform import Rotation
 from uavnav.errors import InputError
 
 
-def stamp_of(msg, log_time_ns: int) -> float:
-    """Header stamp (ROS) or timestamp (Foxglove) in seconds; the log time when zero."""
-    st = None
+class Stamp(float):
+    """A message stamp: its value is seconds (a float, as everywhere else), ``ns`` the exact
+    integer nanoseconds of the message (a float64 of Unix seconds resolves only ~240 ns), so
+    outputs that repeat the stamp (``depth.mcap``) repeat it to the nanosecond."""
+
+    ns: int
+
+    def __new__(cls, seconds: float, ns: int):
+        obj = super().__new__(cls, seconds)
+        obj.ns = int(ns)
+        return obj
+
+    def __reduce__(self):
+        return (Stamp, (float(self), self.ns))
+
+
+def stamp_ns(t: float) -> int:
+    """Integer nanoseconds of a stamp: exact for a :class:`Stamp`, else ``round(t * 1e9)``."""
+    return t.ns if isinstance(t, Stamp) else int(round(float(t) * 1e9))
+
+
+def stamp_of(msg, log_time_ns: int) -> Stamp:
+    """Header stamp (ROS) or timestamp (Foxglove) in seconds (with the exact ns); the log time when zero."""
+    st = ns = None
     h = getattr(msg, "header", None)
     if h is not None and hasattr(h, "stamp"):
         st = h.stamp.sec + h.stamp.nanosec * 1e-9
+        ns = h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
     elif hasattr(msg, "timestamp"):
         st = msg.timestamp.seconds + msg.timestamp.nanos * 1e-9
+        ns = msg.timestamp.seconds * 1_000_000_000 + msg.timestamp.nanos
     if not st:
-        st = log_time_ns * 1e-9
-    return float(st)
+        st, ns = log_time_ns * 1e-9, log_time_ns
+    return Stamp(float(st), ns)
 
 
 def frame_id_of(msg) -> str:

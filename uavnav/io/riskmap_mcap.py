@@ -9,15 +9,19 @@ topic                       schema                     content
                                                        round(255 R), at each snapshot
 ``/riskmap/camera_pose``    foxglove.PoseInFrame       camera pose per frame (frame ``riskmap``)
 ``/riskmap/trajectory``     foxglove.PosesInFrame      camera positions so far, with each snapshot
-``/tf``                     foxglove.FrameTransform    ``riskmap`` -> ``camera_optical`` per frame
-``/tf_static``              foxglove.FrameTransform    ``map`` -> ``riskmap`` once
+``/riskmap/tf_static``      foxglove.FrameTransforms   ``map`` -> ``riskmap`` once
 ==========================  =========================  ===========================================
 
-Frame ``riskmap`` is the map frame shifted to the grid's south-west bottom corner
-(``west, south, z_bottom``), so Foxglove renders small coordinates; choose it as the
-display frame. The grid geometry (CRS, corner, cell, shape) is in the MCAP metadata
-record ``uavnav.riskmap``. Voxel layout in the message: slice = altitude layer (bottom
-first), row = northing (south first), column = easting (west first).
+Frames, one tree with ``depth.mcap`` and the flight log (each frame one parent): ``map`` is
+the map CRS translated by ``map_origin`` (the first camera position rounded down to whole
+metres, the rule and value of ``depth.mcap``; metadata record ``uavnav.map``, keys
+``map_crs``, ``map_origin`` = JSON [E, N, Z]); ``riskmap`` is ``map`` shifted to the grid's
+south-west bottom corner (``west, south, z_bottom``). The camera's tf comes from
+``depth.mcap`` (``map`` -> ``base_link`` -> camera), so this file names no camera frame
+parent; its poses are messages in ``riskmap``. Stamps are the camera's, to the nanosecond.
+The grid geometry (CRS, corner, cell, shape) is in the metadata record ``uavnav.riskmap``.
+Voxel layout in the message: slice = altitude layer (bottom first), row = northing (south
+first), column = easting (west first).
 
 :class:`RiskMapMcapWriter` writes the file from arrays (R per cell, camera poses);
 :func:`read_grid_metadata` and :func:`iter_snapshots` read it back (``plan-local --replay``).
@@ -34,6 +38,8 @@ import numpy as np
 
 from uavnav.errors import InputError
 from uavnav.grid import GridSpec
+from uavnav.io.depth_mcap import map_origin
+from uavnav.io.logmessages import stamp_ns
 
 __all__ = ["RiskMapMcapWriter", "Snapshot", "grid_origin", "iter_snapshots", "quantize_risk",
            "read_grid_metadata", "voxel_grid_message"]
@@ -41,9 +47,9 @@ __all__ = ["RiskMapMcapWriter", "Snapshot", "grid_origin", "iter_snapshots", "qu
 VOXEL_TOPIC = "/riskmap/voxels"
 POSE_TOPIC = "/riskmap/camera_pose"
 TRAJ_TOPIC = "/riskmap/trajectory"
+TF_TOPIC = "/riskmap/tf_static"
 GRID_FRAME = "riskmap"
 MAP_FRAME = "map"
-CAMERA_FRAME = "camera_optical"
 METADATA_NAME = "uavnav.riskmap"
 
 
@@ -58,7 +64,7 @@ class Snapshot:
 
 
 def _ns(t: float) -> int:
-    return int(round(float(t) * 1e9))
+    return stamp_ns(t)
 
 
 def _timestamp(t: float):
@@ -130,7 +136,7 @@ class RiskMapMcapWriter:
         self.spec = spec
         self.origin = grid_origin(spec)
         self._writer = Writer(fh)
-        self._static_written = False
+        self.map_origin: np.ndarray | None = None
         sp = spec
         self._writer.add_metadata(
             METADATA_NAME,
@@ -159,33 +165,37 @@ class RiskMapMcapWriter:
         ns = _ns(t)
         self._writer.write_message(topic, message, log_time=ns, publish_time=ns)
 
-    def _write_transform(self, topic: str, t: float, parent: str, child: str, translation, rotation) -> None:
+    def _write_frames(self, t: float, T_map_cam: np.ndarray) -> None:
+        """At the first pose: the ``map`` origin (metadata) and ``map`` -> ``riskmap`` (once)."""
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+        from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 
-        message = FrameTransform(timestamp=_timestamp(t), parent_frame_id=parent, child_frame_id=child,
-                                 translation=translation, rotation=rotation)
-        self._write(topic, message, t)
+        self.map_origin = map_origin(T_map_cam[:3, 3])
+        self._writer.add_metadata("uavnav.map", {
+            "map_crs": self.spec.crs, "map_origin": json.dumps(self.map_origin.tolist()),
+            "map_frame": "map: the map CRS translated by map_origin [E, N, Z] (m; z AMSL), as in depth.mcap"})
+        o = self.origin - self.map_origin
+        tf = FrameTransform(timestamp=_timestamp(t), parent_frame_id=MAP_FRAME, child_frame_id=GRID_FRAME,
+                            translation=Vector3(x=o[0], y=o[1], z=o[2]), rotation=_quat(np.eye(3)))
+        self._write(TF_TOPIC, FrameTransforms(transforms=[tf]), t)
 
     def write_pose(self, t: float, T_map_cam: np.ndarray) -> None:
-        """The camera pose at ``t`` (s): ``/riskmap/camera_pose`` and ``/tf`` (the first also ``/tf_static``).
+        """The camera pose at ``t`` (s): ``/riskmap/camera_pose`` (the first also the frames).
 
-        ``T_map_cam`` (4, 4): camera optical frame -> map frame (x, y m in the CRS, z m AMSL).
+        ``T_map_cam`` (4, 4): camera optical frame -> map CRS (x, y m in the CRS, z m AMSL).
         """
         from foxglove_schemas_protobuf.Pose_pb2 import Pose
         from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
         from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 
-        if not self._static_written:
-            o = self.origin
-            self._write_transform("/tf_static", t, MAP_FRAME, GRID_FRAME, Vector3(x=o[0], y=o[1], z=o[2]),
-                                  _quat(np.eye(3)))
-            self._static_written = True
+        if self.map_origin is None:
+            self._write_frames(t, T_map_cam)
         p = T_map_cam[:3, 3] - self.origin
         q = _quat(T_map_cam[:3, :3])
         v = Vector3(x=p[0], y=p[1], z=p[2])
         pose = PoseInFrame(timestamp=_timestamp(t), frame_id=GRID_FRAME, pose=Pose(position=v, orientation=q))
         self._write(POSE_TOPIC, pose, t)
-        self._write_transform("/tf", t, GRID_FRAME, CAMERA_FRAME, v, q)
 
     def write_snapshot(self, t: float, risk: np.ndarray, positions: np.ndarray) -> None:
         """One snapshot at ``t`` (s): R (nz, ny, nx) and the camera positions so far (M, 3), map frame."""

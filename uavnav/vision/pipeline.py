@@ -456,8 +456,8 @@ def write_depth(log, setup: VisionSetup, outdir, *, png=None, max_frames: int | 
         panels = PanelRecorder(depth_png, setup.frame_count(max_frames)) if depth_png else None
         t0 = time.perf_counter()
         with contextlib.ExitStack() as stack:
-            sinks = [stack.enter_context(DepthMcapSink(outdir / "depth.mcap", frame_id=log.camera.frame_id,
-                                                       metadata=setup.metadata(log)))]
+            sinks = [stack.enter_context(DepthMcapSink.for_log(outdir / "depth.mcap", log,
+                                                               metadata=setup.metadata(log)))]
             sinks += [stack.enter_context(s) for s in more]
             for df in pipe.frames(max_frames=max_frames, sinks=sinks):
                 if panels is not None:
