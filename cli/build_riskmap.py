@@ -12,7 +12,15 @@ import click
 
 from uavnav.riskmap.setup import build_riskmap_sink
 
-from .options import echo, floats_callback, geoid_offset_opt, handle_errors, progress, route_opt
+from .options import (
+    echo,
+    floats_callback,
+    geoid_offset_opt,
+    handle_errors,
+    progress,
+    route_opt,
+    verbosity_options,
+)
 from .riskmap_options import riskmap_options
 
 
@@ -27,6 +35,7 @@ def _riskmap_sinks(riskmap_opts):
 
 
 @click.command("build-riskmap")
+@verbosity_options
 @click.argument("log", type=click.Path(exists=True, dir_okay=True))
 @click.option("-o", "--output", "outdir", type=click.Path(file_okay=False), default=None,
               help="Output directory (depth.mcap, riskmap.tif, ...). Required unless --list.")

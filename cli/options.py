@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import sys
+import time
 from collections.abc import Callable, Mapping
 
 import click
@@ -46,15 +47,103 @@ def handle_errors(func: Callable | None = None, *, flags: Mapping[str, str] | No
     return wrapper
 
 
+QUIET, NORMAL, VERBOSE = 0, 1, 2
+_VERBOSITY_KEY = "uavnav.verbosity"
+
+
+def verbosity() -> int:
+    """The running command's verbosity (:data:`QUIET`, :data:`NORMAL`, :data:`VERBOSE`), from its context."""
+    ctx = click.get_current_context(silent=True)
+    return NORMAL if ctx is None else ctx.find_root().meta.get(_VERBOSITY_KEY, NORMAL)
+
+
+def verbosity_options(func):
+    """``-q/--quiet`` and ``-v/--verbose`` for a command (one line per command module).
+
+    Quiet: no progress and no summaries, only warnings and the ``Error:`` line. Verbose:
+    progress lines every second instead of every 5 s when stderr is not a terminal.
+    """
+
+    @functools.wraps(func)
+    def wrapper(*args, quiet: bool, verbose: bool, **kwargs):
+        if quiet and verbose:
+            raise click.UsageError("-q/--quiet and -v/--verbose exclude each other")
+        level = QUIET if quiet else VERBOSE if verbose else NORMAL
+        click.get_current_context().find_root().meta[_VERBOSITY_KEY] = level
+        return func(*args, **kwargs)
+
+    wrapper = click.option("-v", "--verbose", is_flag=True,
+                           help="More progress lines (every second when stderr is not a terminal).")(wrapper)
+    return click.option("-q", "--quiet", is_flag=True,
+                        help="No progress and no summary on stderr; warnings and errors only.")(wrapper)
+
+
 def echo(msg: str) -> None:
-    """Messages and summaries go to stderr; stdout stays free for data."""
-    click.echo(msg, err=True)
+    """Messages and summaries go to stderr (with -q only warnings); stdout stays free for data."""
+    if verbosity() > QUIET or msg.startswith("warning"):
+        click.echo(msg, err=True)
 
 
-def progress(iterable=None, length=None, label=None):
-    """A progress bar on stderr (hidden when stderr is not a terminal)."""
-    return click.progressbar(iterable, length=length, label=label, file=sys.stderr,
-                             show_eta=True, show_pos=True)
+class LineProgress:
+    """Progress for logs (stderr not a terminal): a line every ``every`` s with the items done,
+    the rate and the ETA, and one at the end; the interface of ``click.progressbar``."""
+
+    def __init__(self, iterable=None, length=None, label=None, every: float = 5.0, unit: str = "frames",
+                 file=None, clock=time.monotonic):
+        self.iterable = iterable
+        self.length = length if length is not None else (len(iterable) if hasattr(iterable, "__len__")
+                                                          else None)
+        self.label = label or "progress"
+        self.every, self.unit, self.file, self.clock = every, unit, file or sys.stderr, clock
+        self.pos = 0
+        self._t0 = self._last = clock()
+
+    def __enter__(self) -> LineProgress:
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None and self.pos:
+            self._line(final=True)
+
+    def __iter__(self):
+        for item in self.iterable:
+            yield item
+            self.update(1)
+
+    def update(self, n: int = 1) -> None:
+        self.pos += n
+        now = self.clock()
+        if now - self._last >= self.every:
+            self._last = now
+            self._line()
+
+    def _line(self, final: bool = False) -> None:
+        dt = max(self.clock() - self._t0, 1e-9)
+        rate = self.pos / dt
+        total = f"/{self.length}" if self.length else ""
+        parts = [f"{self.label}: {self.pos}{total} {self.unit}", f"{rate:.1f} {self.unit}/s"]
+        if final:
+            parts.append(f"done in {dt:.1f} s")
+        elif self.length and rate > 0:
+            parts.append(f"ETA {max(self.length - self.pos, 0) / rate:.0f} s")
+        print(", ".join(parts), file=self.file, flush=True)
+
+
+class _NoProgress(LineProgress):
+    def _line(self, final: bool = False) -> None:
+        pass
+
+
+def progress(iterable=None, length=None, label=None, unit: str = "frames"):
+    """Progress on stderr: a bar with ETA on a terminal, else :class:`LineProgress` lines
+    (every 5 s, every 1 s with -v); nothing with -q. Use as a context manager."""
+    level = verbosity()
+    if level == QUIET:
+        return _NoProgress(iterable, length, label)
+    if sys.stderr.isatty():
+        return click.progressbar(iterable, length=length, label=label, file=sys.stderr,
+                                 show_eta=True, show_pos=True)
+    return LineProgress(iterable, length, label, every=1.0 if level == VERBOSE else 5.0, unit=unit)
 
 
 def parse_floats(text: str | None, flag: str, counts: tuple[int, ...] | None = None,

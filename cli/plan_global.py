@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 import click
 
 from .options import (
@@ -16,12 +14,14 @@ from .options import (
     output_opt,
     png_opt,
     progress,
+    verbosity_options,
 )
 
 _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
 
 
 @click.command("plan-global")
+@verbosity_options
 @click.argument("dem_path", metavar="DEM", type=click.Path(dir_okay=False))
 @click.option("--start", required=True, metavar="X,Y", callback=_XY,
               help="Start point, by default WGS 84 LON,LAT in degrees (see --coords-crs). "
@@ -103,15 +103,12 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
     outputs = GlobalPlanOutputs(route=output, qgc_plan=qgc_plan, wpl=wpl, png=png,
                                 png_levels=tuple(int(v) for v in png_levels or ()), mission=mission,
                                 gpkg=gpkg, geofence=geofence)
-    if sys.stderr.isatty():  # the bar only where a person watches (no stray label in logs)
-        with progress(length=1, label="coarse model (DEM rows)") as bar:
-            def tick(done, total):
-                bar.length = total
-                bar.update(done - bar.pos)
+    with progress(length=1, label="coarse model (DEM rows)", unit="rows") as bar:
+        def tick(done, total):
+            bar.length = total
+            bar.update(done - bar.pos)
 
-            res = run(dem_path, start, goal, config, outputs, coords_crs=coords_crs, progress=tick)
-    else:
-        res = run(dem_path, start, goal, config, outputs, coords_crs=coords_crs)
+        res = run(dem_path, start, goal, config, outputs, coords_crs=coords_crs, progress=tick)
     if res.reprojection:
         why = "--planning-crs" if planning_crs else res.reprojection
         echo(f"plan-global: {why}; planning in {res.planning_crs} ({res.planning_crs_name}) at "

@@ -15,6 +15,7 @@ from .options import (
     output_opt,
     png_opt,
     route_opt,
+    verbosity_options,
 )
 
 #: library fields whose flag is not ``--field-name``
@@ -22,6 +23,7 @@ FLAGS = {"alpha": "--discount", "threshold": "--risk-threshold", "per": "--cost-
 
 
 @click.command("plan-local")
+@verbosity_options
 @click.argument("riskmap_path", metavar="RISKMAP", type=click.Path(dir_okay=False))
 @route_opt("route.geojson from plan-global (waypoints with x, y in the planning CRS and alt_amsl_m).",
            required=True)

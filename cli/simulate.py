@@ -10,7 +10,16 @@ import click
 from uavnav.sim import scenario
 from uavnav.sim.flight import NOISE_TEXT, NOISE_UNITS, SensorNoise
 
-from .options import agl_opt, echo, geoid_offset_opt, handle_errors, png_opt, progress, route_opt
+from .options import (
+    agl_opt,
+    echo,
+    geoid_offset_opt,
+    handle_errors,
+    png_opt,
+    progress,
+    route_opt,
+    verbosity_options,
+)
 
 D = scenario.SimulationConfig()  # the defaults
 
@@ -77,6 +86,7 @@ def _pair(v) -> str:
 
 
 @click.command("simulate", help=HELP, context_settings={"max_content_width": 100})
+@verbosity_options
 @click.option("-o", "--outdir", type=click.Path(file_okay=False), required=True,
               help="Output directory: dem.tif, NAME.mcap, NAME.truth.npz (written together, or none).")
 @click.option("--name", default=D.name, show_default=True, help="Base name of the log and truth files.")

@@ -1,6 +1,7 @@
 """Shared infrastructure: frames, atomic writes, grid and route files."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -103,3 +104,41 @@ def test_route_round_trip(tmp_path):
     with pytest.raises(InputError):
         read_route(tmp_path / "bad.geojson")
 
+
+
+def test_progress_lines_when_stderr_is_not_a_terminal_and_none_with_quiet(samples, tmp_path):
+    """CliRunner's stderr is not a TTY: build-riskmap reports frames done, rate and the end on
+    stderr; -v reports every second; -q prints no progress and no summary."""
+    from click.testing import CliRunner
+    from uavnav.cli.main import cli
+
+    args = ["build-riskmap", str(samples / "flight.mcap"), "--dem", str(samples / "dem.tif"),
+            "--geoid-offset", "-32", "--max-frames", "6"]
+    res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "a"), "-v"])
+    assert res.exit_code == 0, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("depth: ")]
+    assert lines and re.fullmatch(r"depth: 6/6 frames, [\d.]+ frames/s, done in [\d.]+ s", lines[-1]), lines
+    assert "risk map:" in res.stderr
+    res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "b"), "-q"])
+    assert res.exit_code == 0, res.output
+    assert "depth:" not in res.stderr and "risk map:" not in res.stderr and "frames/s" not in res.stderr
+    assert (tmp_path / "b" / "riskmap.tif").exists()
+    res = CliRunner().invoke(cli, ["plan-local", "x.tif", "--route", "r.geojson", "-o", "l.geojson",
+                                   "-q", "-v"])
+    assert res.exit_code == 1 and "exclude each other" in res.stderr
+
+
+def test_line_progress_reports_rate_and_eta_every_period():
+    import io
+
+    from uavnav.cli.options import LineProgress
+
+    now = [0.0]
+    out = io.StringIO()
+    with LineProgress(length=100, label="depth", every=5.0, file=out, clock=lambda: now[0]) as bar:
+        for _ in range(100):
+            now[0] += 0.125  # 8 frames/s (exact in binary)
+            bar.update(1)
+    assert out.getvalue().splitlines() == [  # one every 5 s, one at the end
+        "depth: 40/100 frames, 8.0 frames/s, ETA 8 s", "depth: 80/100 frames, 8.0 frames/s, ETA 2 s",
+        "depth: 100/100 frames, 8.0 frames/s, done in 12.5 s"]
