@@ -43,7 +43,7 @@ from uavnav.geo import as_crs, crs_to_string
 from uavnav.grid import GridSpec
 
 __all__ = ["RISK_COLORS", "VERTICAL_DATUM", "RiskMapData", "column_max", "qgis_style", "read_layers",
-           "read_riskmap", "riskmap_paths", "write_layers", "write_riskmap"]
+           "read_riskmap", "risk_colormap", "riskmap_paths", "write_layers", "write_riskmap"]
 
 VERTICAL_DATUM = "orthometric (metres AMSL, the DEM's vertical datum)"
 
@@ -53,7 +53,15 @@ RISK_COLORS = ((0.0, "#ffffcc"), (0.125, "#ffeda0"), (0.25, "#fed976"), (0.375, 
                (0.5, "#fd8d3c"), (0.625, "#fc4e2a"), (0.75, "#e31a1c"), (0.875, "#bd0026"),
                (1.0, "#800026"))
 
-_LAYOUT_TAGS = ("UAVNAV_Z_BOTTOM", "UAVNAV_Z_LAYER0", "UAVNAV_LAYOUT")
+
+
+def risk_colormap():
+    """:data:`RISK_COLORS` as a matplotlib colour map (``vmin=0, vmax=1``), NaN transparent."""
+    from matplotlib.colors import LinearSegmentedColormap
+
+    cmap = LinearSegmentedColormap.from_list("uavnav_risk", list(RISK_COLORS))
+    cmap.set_bad((0, 0, 0, 0))
+    return cmap
 
 
 @dataclass

@@ -6,6 +6,7 @@ import numpy as np
 
 from uavnav.fileio import atomic_path
 from uavnav.grid import GridSpec
+from uavnav.io.riskmap_tif import risk_colormap
 
 __all__ = ["plot_riskmap"]
 
@@ -40,6 +41,8 @@ def plot_riskmap(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import MaxNLocator
 
     has_ground = np.isfinite(ground).any()
     zc = spec.z_centers()
@@ -108,7 +111,7 @@ def plot_riskmap(
         ax.set_visible(False)
     for ax, (title, img, obs) in zip(axes.ravel(), panels, strict=False):
         im = ax.imshow(
-            img, extent=ext, origin="upper", cmap="RdYlGn_r", vmin=0, vmax=1, interpolation="nearest"
+            img, extent=ext, origin="upper", cmap=risk_colormap(), vmin=0, vmax=1, interpolation="nearest"
         )
         if obs is not None:
             unseen = np.where(np.nan_to_num(obs) > 0, np.nan, 1.0)
@@ -132,11 +135,18 @@ def plot_riskmap(
         ax.set_xlabel("easting (m)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.ticklabel_format(useOffset=False, style="plain")
+        ax.xaxis.set_major_locator(MaxNLocator(4))  # 7-digit eastings: few ticks, no overlap
+        ax.yaxis.set_major_locator(MaxNLocator(5))
     for row in axes:
         row[0].set_ylabel(f"northing (m), {spec.crs}", fontsize=8)
     fig.colorbar(
         im, ax=axes.ravel().tolist(), shrink=0.8, label="risk R (occupancy probability); grey = unseen"
     )
+    handles = [Patch(facecolor="0.6", alpha=0.55, label="never observed")]
+    if trajectory is not None and len(trajectory):
+        handles.insert(0, plt.Line2D([], [], color="#2040ff", marker="o", ms=4, lw=1.2,
+                                     label="camera track (dot: start)"))
+    fig.legend(handles=handles, loc="lower right", fontsize=8, frameon=True)
     fig.suptitle(f"risk map, {spec.cell:g} m cells, {spec.nx}x{spec.ny}x{spec.nz}", fontsize=10)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

@@ -7,6 +7,7 @@ import numpy as np
 
 from uavnav.fileio import atomic_path
 from uavnav.grid import GridSpec
+from uavnav.io.riskmap_tif import risk_colormap
 
 
 def _curtain(risk: np.ndarray, spec: GridSpec, xy: np.ndarray) -> np.ndarray:
@@ -40,8 +41,8 @@ def plot_local(path, risk: np.ndarray, spec: GridSpec, ground: np.ndarray, thres
     k_med = int(np.clip(np.floor((np.median(traj_xyz[:, 2]) - spec.z_bottom) / spec.cell), 0, spec.nz - 1))
     fig = plt.figure(figsize=(15, 9.5), constrained_layout=True)
     gs = fig.add_gridspec(2, 2, height_ratios=[1.5, 1])
-    cmap = plt.get_cmap("magma_r")
-    red = ListedColormap([(0, 0, 0, 0), (0.85, 0.1, 0.1, 0.55)])
+    cmap = risk_colormap()  # the one risk colour map (riskmap.png, QGIS styles)
+    red = ListedColormap([(0, 0, 0, 0), (0.1, 0.1, 0.6, 0.45)])  # above the threshold: blue shade
     panels = [
         (risk[k_med], f"risk R at layer {k_med} (z = {zc[k_med]:.0f} m AMSL, median path altitude)"),
         (risk[k_lo:k_hi + 1].max(axis=0),
@@ -66,7 +67,7 @@ def plot_local(path, risk: np.ndarray, spec: GridSpec, ground: np.ndarray, thres
         ax.ticklabel_format(useOffset=False, style="plain")
         if n == 0:
             ax.legend(loc="best", fontsize=8, framealpha=0.8)
-        fig.colorbar(im, ax=ax, shrink=0.8, label=f"occupancy probability (red: > {threshold:g})")
+        fig.colorbar(im, ax=ax, shrink=0.8, label=f"risk R (occupancy probability; blue shade: > {threshold:g}, never entered)")
     ax = fig.add_subplot(gs[1, :])
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(traj_xyz[:, :2], axis=0), axis=1))])
     cur = _curtain(risk, spec, traj_xyz[:, :2])
