@@ -67,7 +67,8 @@ def plot_local(path, risk: np.ndarray, spec: GridSpec, ground: np.ndarray, thres
         ax.ticklabel_format(useOffset=False, style="plain")
         if n == 0:
             ax.legend(loc="best", fontsize=8, framealpha=0.8)
-        fig.colorbar(im, ax=ax, shrink=0.8, label=f"risk R (occupancy probability; blue shade: > {threshold:g}, never entered)")
+        fig.colorbar(im, ax=ax, shrink=0.8,
+                     label=f"risk R (occupancy probability; blue shade: > {threshold:g}, never entered)")
     ax = fig.add_subplot(gs[1, :])
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(traj_xyz[:, :2], axis=0), axis=1))])
     cur = _curtain(risk, spec, traj_xyz[:, :2])
