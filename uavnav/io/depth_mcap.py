@@ -214,8 +214,12 @@ class PanelRecorder:
         self.want = set(np.unique(np.linspace(0, n_total - 1, n_panels + 1)[1:].round().astype(int)))
         self.rows: list[tuple] = []
         self.i = 0
+        self.t0: float | None = None  # the first frame's stamp: the panels show times from it
 
     def offer(self, stamp, image, depth, var) -> None:
+        if self.t0 is None:
+            self.t0 = float(stamp)
+        stamp = float(stamp) - self.t0
         if self.i in self.want or (self.i == max(self.want) and not self.rows):
             self.rows.append((stamp, np.asarray(image).copy(), np.asarray(depth).copy(),
                               np.sqrt(np.asarray(var))))
@@ -240,7 +244,7 @@ def write_panels(path, rows) -> None:
     fig, axes = plt.subplots(n, 3, figsize=(12, 3.2 * n), squeeze=False)
     for i, (stamp, img, depth, sig) in enumerate(rows):
         axes[i, 0].imshow(img, cmap="gray", vmin=0, vmax=255)
-        axes[i, 0].set_title(f"image t={stamp:.2f} s")
+        axes[i, 0].set_title(f"image t = {stamp:.2f} s from the first frame")
         im = axes[i, 1].imshow(np.ma.masked_invalid(depth), cmap="turbo", vmin=0, vmax=dmax)
         cov = np.isfinite(depth).mean()
         axes[i, 1].set_title(f"depth Z (m), {100 * cov:.0f}% of pixels")
