@@ -13,7 +13,15 @@ import numpy as np
 
 from uavnav.riskmap.setup import build_riskmap_sink
 
-from .options import echo, floats_callback, geoid_offset_opt, handle_errors, progress, route_opt
+from .options import (
+    echo,
+    floats_callback,
+    geoid_offset_opt,
+    handle_errors,
+    progress,
+    route_opt,
+    verbosity_options,
+)
 from .riskmap_options import riskmap_options
 
 
@@ -28,6 +36,7 @@ def _riskmap_sinks(riskmap_opts):
 
 
 @click.command("build-riskmap")
+@verbosity_options
 @click.argument("logs", metavar="LOG [LOG ...]", nargs=-1, required=True,
                 type=click.Path(exists=True, dir_okay=True))
 @click.option("-o", "--output", "outdir", type=click.Path(file_okay=False), default=None,

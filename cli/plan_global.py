@@ -2,25 +2,26 @@
 
 from __future__ import annotations
 
-import sys
-
 import click
 
 from .options import (
     agl_opt,
     echo,
     floats_callback,
+    gpkg_opt,
     handle_errors,
     mission_options,
     output_opt,
     png_opt,
     progress,
+    verbosity_options,
 )
 
 _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
 
 
 @click.command("plan-global")
+@verbosity_options
 @click.argument("dem_path", metavar="DEM", type=click.Path(dir_okay=False))
 @click.option("--start", required=True, metavar="X,Y", callback=_XY,
               help="Start point, by default WGS 84 LON,LAT in degrees (see --coords-crs). "
@@ -66,6 +67,10 @@ _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
                    "speed, the waypoints, then --end (altitudes per --altitude-frame).")
 @click.option("--wpl", type=click.Path(dir_okay=False), default=None,
               help="Also write the same mission as a 'QGC WPL 110' .waypoints file (home as item 0).")
+@click.option("--geofence/--no-geofence", default=True, show_default=True,
+              help="Put the planning corridor around the refined path (--corridor cells of the finest "
+                   "level) in the --qgc-plan as an inclusion geofence.")
+@gpkg_opt
 @png_opt
 @click.option("--png-levels", default=None, metavar="J1,J2,...",
               callback=floats_callback(None, "levels J1,J2,..."),
@@ -74,7 +79,7 @@ _XY = floats_callback((2,), "X,Y, e.g. LON,LAT in degrees")
 @handle_errors
 def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, refine_to, corridor, agl,
                 climb_weight, simplify, max_spacing, band, z_units, assume_crs, planning_crs, output,
-                qgc_plan, wpl, png, png_levels, mission) -> None:
+                qgc_plan, wpl, geofence, gpkg, png, png_levels, mission) -> None:
     """Plan a strategic route over a DEM (paper §3, eq. 1).
 
     \b
@@ -98,16 +103,14 @@ def plan_global(dem_path, start, goal, coords_crs, weights, level, algorithm, re
                               max_spacing=max_spacing, band=band, z_units=z_units, assume_crs=assume_crs,
                               planning_crs=planning_crs)
     outputs = GlobalPlanOutputs(route=output, qgc_plan=qgc_plan, wpl=wpl, png=png,
-                                png_levels=tuple(int(v) for v in png_levels or ()), mission=mission)
-    if sys.stderr.isatty():  # the bar only where a person watches (no stray label in logs)
-        with progress(length=1, label="coarse model (DEM rows)") as bar:
-            def tick(done, total):
-                bar.length = total
-                bar.update(done - bar.pos)
+                                png_levels=tuple(int(v) for v in png_levels or ()), mission=mission,
+                                gpkg=gpkg, geofence=geofence)
+    with progress(length=1, label="coarse model (DEM rows)", unit="rows") as bar:
+        def tick(done, total):
+            bar.length = total
+            bar.update(done - bar.pos)
 
-            res = run(dem_path, start, goal, config, outputs, coords_crs=coords_crs, progress=tick)
-    else:
-        res = run(dem_path, start, goal, config, outputs, coords_crs=coords_crs)
+        res = run(dem_path, start, goal, config, outputs, coords_crs=coords_crs, progress=tick)
     if res.reprojection:
         why = "--planning-crs" if planning_crs else res.reprojection
         echo(f"plan-global: {why}; planning in {res.planning_crs} ({res.planning_crs_name}) at "
