@@ -13,7 +13,8 @@ LOG ...`` runs:
 3. **Reduce**: a pairwise tree sum of the increments (``dask.delayed``), then one clamp.
 
 The engine is Dask: ``scheduler`` is ``"sync"``, ``"threads"``, ``"processes"``, ``"local"``
-(a ``distributed.LocalCluster`` of one single-threaded worker process per core) or the address
+(a ``distributed.LocalCluster`` of one single-threaded worker process per core; ``"local:N"``
+with N workers) or the address
 of a running scheduler (``tcp://host:8786``, e.g. ``dask-scheduler`` + ``dask-worker``, or a
 Dask Kubernetes / jobqueue cluster). The logs must be readable at the same paths from the
 workers.
@@ -168,8 +169,8 @@ def _compute(task_graph, scheduler: str):
         return dask.compute(task_graph, scheduler=name)[0]
     from distributed import Client, LocalCluster
 
-    if scheduler == "local":
-        n = os.cpu_count() or 1
+    if scheduler == "local" or scheduler.startswith("local:"):
+        n = int(scheduler.split(":")[1]) if ":" in scheduler else (os.cpu_count() or 1)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
         with cluster, Client(cluster) as client:
             return client.compute(task_graph).result()
