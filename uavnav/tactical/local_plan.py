@@ -329,7 +329,8 @@ def _describe(ev: ReplanEvent, t_first: float) -> str:
         where = f", plan changed at ({x:.1f}, {y:.1f}, {z:.1f} m AMSL)"
     elif ev.cells is not None and ev.warm:
         where = ", plan unchanged"
-    return (f"replay t={ev.t:.2f} s (+{ev.t - t_first:.2f}) leg {ev.leg}: {ev.latency_s * 1e3:.1f} ms "
+    # times from the log's first snapshot (absolute stamps are Unix epochs: unreadable)
+    return (f"replay t={ev.t - t_first:.2f} s leg {ev.leg}: {ev.latency_s * 1e3:.1f} ms "
             f"({'warm' if ev.warm else 'cold'}, {ev.sweeps} sweeps, {ev.updates} updates), cost "
             f"{ev.cost:.1f}{where}{'; ' + ev.note if ev.note else ''}")
 
@@ -357,7 +358,7 @@ def replay(path, legs: list[Leg], objective_for_leg, ground: np.ndarray, spec: G
     for snap in iter_snapshots(path):
         t_first = snap.t if t_first is None else t_first
         if not np.all(np.isfinite(snap.position)):
-            log(f"replay t={snap.t:.2f} s: no vehicle position yet, skipped")
+            log(f"replay t={snap.t - t_first:.2f} s: no vehicle position yet, skipped")
             continue
         if rp is None:
             if snap.spec != spec:
