@@ -13,14 +13,50 @@ from uavnav.strategic.wavelets import levels_of_detail
 
 def hillshade(z: np.ndarray, dx: float, dy: float, azimuth: float = 315.0,
               altitude: float = 45.0) -> np.ndarray:
-    """Lambertian hillshade in [0, 1] of heights ``z`` (H, W) metres with cell size dx, dy metres."""
-    zf = np.where(np.isfinite(z), z, np.nanmean(z) if np.isfinite(z).any() else 0.0)
+    """Lambertian hillshade in [0, 1] of heights ``z`` (H, W) metres with cell size dx, dy metres.
+
+    Nodata (NaN) stays NaN; valid cells next to it are shaded as if the terrain went on level
+    (nearest valid height), not as a cliff down to a fill value (the black rim along nodata).
+    """
+    from scipy import ndimage
+
+    ok = np.isfinite(z)
+    if not ok.any():
+        return np.full(z.shape, np.nan)
+    zf = z
+    if not ok.all():
+        idx = ndimage.distance_transform_edt(~ok, return_distances=False, return_indices=True)
+        zf = z[tuple(idx)]
     gy, gx = np.gradient(zf, dy, dx)
     slope = np.arctan(np.hypot(gx, gy))
     aspect = np.arctan2(-gx, gy)
     az, alt = np.radians(360.0 - azimuth + 90.0), np.radians(altitude)
     hs = np.sin(alt) * np.cos(slope) + np.cos(alt) * np.sin(slope) * np.cos(az - aspect)
-    return np.clip(hs, 0, 1)
+    return np.where(ok, np.clip(hs, 0, 1), np.nan)
+
+
+def _label_waypoints(ax, xy: np.ndarray, alt: np.ndarray, min_sep_px: float = 22.0) -> int:
+    """Label waypoints "index / altitude" where the label does not overlap another; return how many.
+
+    Greedy in route order: each label tries four offsets around its point and is skipped when all
+    four fall within ``min_sep_px`` display pixels of a placed label (the start and goal are always
+    labelled).
+    """
+    ax.figure.canvas.draw()  # the data -> display transform needs the final axes size
+    to_px = ax.transData.transform
+    placed: list[np.ndarray] = []
+    n = 0
+    order = [0, len(xy) - 1] + list(range(1, len(xy) - 1))
+    for i in dict.fromkeys(order):
+        p = to_px(xy[i])
+        for off in ((4, 4), (4, -14), (-24, 4), (-24, -14)):
+            q = p + np.array(off)
+            if i in (0, len(xy) - 1) or all(np.hypot(*(q - r)) >= min_sep_px for r in placed):
+                ax.annotate(f"{i}\n{alt[i]:.0f} m", xy[i], fontsize=6, xytext=off, textcoords="offset points")
+                placed.append(q)
+                n += 1
+                break
+    return n
 
 
 def plot_plan(path: str | os.PathLike, dem, plan, lod_levels: list[int] | None = None,
@@ -34,6 +70,7 @@ def plot_plan(path: str | os.PathLike, dem, plan, lod_levels: list[int] | None =
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     z, f = dem.read_decimated(max_size)
     t = dem.transform
@@ -54,10 +91,6 @@ def plot_plan(path: str | os.PathLike, dem, plan, lod_levels: list[int] | None =
     ax.plot(wxy[:, 0], wxy[:, 1], "o", mfc="white", mec="k", ms=3 if many else 6, zorder=1,
             label=f"waypoints ({len(wxy)}, altitudes {plan.route.alt_amsl.min():.0f}-"
                   f"{plan.route.alt_amsl.max():.0f} m AMSL)")
-    if not many:
-        for i, (x, y) in enumerate(wxy):
-            ax.annotate(f"{i}\n{plan.route.alt_amsl[i]:.0f} m", (x, y), fontsize=6, xytext=(3, 3),
-                        textcoords="offset points")
     ax.plot(*wxy[0], "g^", ms=12, label="start")
     ax.plot(*wxy[-1], "rs", ms=10, label="goal")
     # Enough surrounding terrain to see why the route goes where it goes, even on short routes.
@@ -73,6 +106,13 @@ def plot_plan(path: str | os.PathLike, dem, plan, lod_levels: list[int] | None =
     ax.set_title(f"plan-global: {st['planar_length_m'] / 1000:.2f} km, climb {st['climb_m']:.0f} m, "
                  f"{len(wxy)} waypoints, min clearance {st['min_clearance_m']:.0f} m", fontsize=9)
     ax.legend(loc="best", fontsize=7)
+    ax.set_facecolor("0.85")  # nodata: light grey, named in the legend
+    ax.plot([], [], "s", color="0.85", mec="0.6", label="nodata (impassable)")
+    ax.legend(loc="best", fontsize=7)
+    if not many:
+        fig.tight_layout()
+        _label_waypoints(ax, wxy, plan.route.alt_amsl)
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))  # 6-7 digit eastings do not overlap
     if lod_levels:
         lods = levels_of_detail(z, lod_levels)
         for k, (j, pj) in enumerate(zip(lod_levels, lods, strict=True)):
