@@ -17,6 +17,7 @@ _COMMANDS = {
     "build-riskmap": ("build_riskmap", "build_riskmap"),
     "plan-local": ("plan_local", "plan_local"),
     "simulate": ("simulate", "simulate"),
+    "fly": ("fly", "fly"),
 }
 
 
@@ -80,6 +81,7 @@ def cli() -> None:
       build-riskmap  flight.mcap   -> riskmap.tif     depth with variance + Bayesian risk map
       plan-local     riskmap.tif   -> local.geojson   tactical planner (dynamic programming)
       simulate       (world, seed) -> dem.tif, flight.mcap, truth  synthetic data with truth
+      fly            (world, route) -> flight.mcap, riskmap.tif, fly.json  closed loop in the simulator
 
     Units are metres, seconds and radians; map coordinates are in the DEM's projected
     CRS (x east, y north, z metres AMSL); lon/lat are WGS 84 degrees.

@@ -2,7 +2,8 @@
 
 The library is layered ::
 
-    cli/, benchmarks/          combine stages (the only places that may)
+    cli/, benchmarks/          combine stages
+    loop                       the closed loop: the one library layer combining stages and sim
     strategic  vision  riskmap  tactical     the paper's stages: independent of each other
     sim                        the simulator: a world with ground truth, never used by the product
     io                         every file format, once
@@ -65,6 +66,8 @@ ALLOWED = {
     "io": {"core", "io"},
     "sim": {"core", "io", "sim"},
     **{s: {"core", "io", s} for s in STAGES},
+    # the closed loop (uavnav fly): the one library layer that combines the stages and the simulator
+    "loop": {"core", "io", "sim", "loop", *STAGES},
 }
 
 

@@ -187,15 +187,22 @@ def _ros2_message(inp: LogInputs, kind: str, k, ns: int, compressed: str | None)
 
 
 def write_ros2_log(path, inp: LogInputs, compressed: str | None = None, metadata: dict | None = None,
-                   chunk_size: int = 4 * 1024 * 1024) -> None:
-    """Write the flight as a ROS 2 MCAP (CDR, ros2msg schemas, zstd chunks, summary), atomically."""
+                   chunk_size: int = 4 * 1024 * 1024, extra=()) -> None:
+    """Write the flight as a ROS 2 MCAP (CDR, ros2msg schemas, zstd chunks, summary), atomically.
+
+    ``extra``: more messages, ``(log_time_ns, topic, datatype, message dict)`` each (e.g. the
+    closed loop's planned paths), merged in time order after the sensors' of the same time.
+    """
     from mcap_ros2.writer import Writer
 
+    events = _events(inp, compressed)
+    events += [(int(ns), 7, topic, "extra", (dtype, msg)) for ns, topic, dtype, msg in extra]
+    events.sort(key=lambda e: (e[0], e[1]))
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         schemas = {}
-        for ns, _, topic, kind, k in _events(inp, compressed):
-            dtype, msg = _ros2_message(inp, kind, k, ns, compressed)
+        for ns, _, topic, kind, k in events:
+            dtype, msg = k if kind == "extra" else _ros2_message(inp, kind, k, ns, compressed)
             if dtype not in schemas:
                 schemas[dtype] = w.register_msgdef(dtype, msgdef(dtype))
             w.write_message(topic, schemas[dtype], msg, log_time=ns, publish_time=ns)

@@ -325,19 +325,60 @@ class DepthPipeline:
     """
 
     def __init__(self, log, setup: VisionSetup, terrain=None, **depth_params):
-        from uavnav.vision.depth_filter import DepthEstimator
-
         self.log = log
         self.setup = setup
-        cam = log.camera
+        self._start(log.camera, setup.frame, setup.motion_sigma, terrain, depth_params)
+
+    def _start(self, cam, frame, motion_sigma, terrain, depth_params) -> None:
+        from uavnav.vision.depth_filter import DepthEstimator
+
+        self.frame = frame
         self.K = np.asarray(cam.K, float)
-        self.estimator = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=setup.motion_sigma,
+        self.estimator = DepthEstimator(cam.K, cam.width, cam.height, motion_sigma=motion_sigma,
                                         **depth_params)
         self.terrain = terrain
         self.terrain_fixes: list = []
         self.terrain_seconds = 0.0
         self.sink_seconds = 0.0
         self.coverage: list[float] = []
+
+    @classmethod
+    def live(cls, camera, frame: LocalFrame | None, motion_sigma: tuple[float, float], terrain=None,
+             **depth_params) -> DepthPipeline:
+        """A pipeline fed image by image (:meth:`process`) instead of from a log (the closed loop).
+
+        ``camera``: anything with ``K`` (3, 3), ``width``, ``height`` (px); ``frame``: the
+        odometry ENU -> map frame (None: poses stay as given); ``motion_sigma`` (m, rad).
+        Its ``log`` and ``setup`` are None (:meth:`frames` needs them).
+        """
+        self = cls.__new__(cls)
+        self.log = None
+        self.setup = None
+        self._start(camera, frame, motion_sigma, terrain, depth_params)
+        return self
+
+    def process(self, index: int, stamp: float, image: np.ndarray, T_motion_cam: np.ndarray,
+                T_enu_cam: np.ndarray, pose_cov: np.ndarray | None, sinks: Sequence = ()) -> DepthFrame:
+        """One image with its poses -> depth -> every sink; the body of :meth:`frames`.
+
+        ``T_motion_cam`` (4, 4): dead-reckoning camera pose (frame-to-frame motion only);
+        ``T_enu_cam`` (4, 4): camera optical frame -> odometry ENU; ``pose_cov`` (6, 6) or None.
+        """
+        res = self.estimator.update(image, T_motion_cam, pose_cov)
+        T_map_cam = enu_pose_to_map(self.frame, T_enu_cam)
+        if self.terrain is not None:
+            tn = time.perf_counter()
+            self.terrain_fixes.append(
+                self.terrain.update(stamp, res.depth, res.var, self.K, T_map_cam, pose_cov))
+            T_map_cam, pose_cov = self.terrain.correct(T_map_cam, pose_cov)
+            self.terrain_seconds += time.perf_counter() - tn
+        ts = time.perf_counter()
+        for s in sinks:
+            s.update(stamp, res.depth, res.var, self.K, T_map_cam, pose_cov)
+        self.sink_seconds += time.perf_counter() - ts
+        self.coverage.append(float(np.isfinite(res.depth).mean()))
+        return DepthFrame(index, stamp, image, res.depth, res.var, self.K, T_map_cam, pose_cov, T_motion_cam,
+                          res)
 
     def frames(self, max_frames: int | None = None, sinks: Sequence = ()) -> Iterator[DepthFrame]:
         """Process the log's images in time order; each frame goes to ``sinks`` and is yielded.
@@ -346,26 +387,9 @@ class DepthPipeline:
         the sinks get the map-frame pose of the conditioned odometry and its covariance,
         corrected by ``terrain`` when given.
         """
-        est = self.estimator
-        frame = self.setup.frame
         for fr in self.setup.odometry.frames(self.log, max_frames=max_frames):
-            T_motion = fr.T_motion_cam
-            res = est.update(fr.image, T_motion, fr.pose_cov)
-            T_map_cam = enu_pose_to_map(frame, fr.T_enu_cam)
-            pose_cov = fr.pose_cov
-            if self.terrain is not None:
-                tn = time.perf_counter()
-                self.terrain_fixes.append(
-                    self.terrain.update(fr.stamp, res.depth, res.var, self.K, T_map_cam, pose_cov))
-                T_map_cam, pose_cov = self.terrain.correct(T_map_cam, pose_cov)
-                self.terrain_seconds += time.perf_counter() - tn
-            ts = time.perf_counter()
-            for s in sinks:
-                s.update(fr.stamp, res.depth, res.var, self.K, T_map_cam, pose_cov)
-            self.sink_seconds += time.perf_counter() - ts
-            self.coverage.append(float(np.isfinite(res.depth).mean()))
-            yield DepthFrame(fr.index, fr.stamp, fr.image, res.depth, res.var, self.K, T_map_cam,
-                             pose_cov, T_motion, res)
+            yield self.process(fr.index, fr.stamp, fr.image, fr.T_motion_cam, fr.T_enu_cam, fr.pose_cov,
+                               sinks)
 
 
 @dataclass
