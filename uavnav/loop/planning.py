@@ -39,6 +39,12 @@ def inflate(risk: np.ndarray, margin: int) -> np.ndarray:
     return maximum_filter(risk, size=2 * margin + 1, mode="nearest") if margin > 0 else risk.copy()
 
 
+def smooth_geometry(points: np.ndarray, sm: SafetyMap, config: LocalPlanConfig) -> np.ndarray:
+    """Cell centres (n, 3) -> the dense path (g, 3) of :func:`smooth_path` with the planner's settings."""
+    return smooth_path(points, sm, min_turn_radius=config.min_turn_radius, cruise_speed=config.cruise_speed,
+                       max_accel=config.max_accel, dt=config.dt).geometry
+
+
 def sub_grid(spec: GridSpec, box: tuple[slice, slice, slice]) -> GridSpec:
     """The :class:`GridSpec` of the cells ``box`` (k, i, j slices) of ``spec``."""
     ks, is_, js = box
@@ -212,12 +218,4 @@ class LoopPlanner:
         pts = spec.index_to_world(cells)
         if len(pts) < 2:
             return np.vstack([np.asarray(position, float), pts])
-        traj = smooth_path(
-            pts,
-            sm,
-            min_turn_radius=cfg.min_turn_radius,
-            cruise_speed=cfg.cruise_speed,
-            max_accel=cfg.max_accel,
-            dt=cfg.dt,
-        )
-        return traj.geometry
+        return smooth_geometry(pts, sm, cfg)

@@ -24,11 +24,11 @@ import numpy as np
 
 from uavnav.errors import NoPathError
 from uavnav.grid import GridSpec
-from uavnav.loop.planning import inflate
+from uavnav.loop.planning import inflate, smooth_geometry
 from uavnav.sim.world import Box, World
 from uavnav.tactical.legs import make_legs, plan_legs
 from uavnav.tactical.objectives import PlanContext, cost_fields
-from uavnav.tactical.trajectory import SafetyMap, smooth_path
+from uavnav.tactical.trajectory import SafetyMap
 
 
 def true_occupied(world: World, spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -97,15 +97,7 @@ def reference_path(
         disc += float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
         f = cost_fields(objective_for_leg(p.leg), ctx)
         sm = SafetyMap(risk, spec, config.risk_threshold, ground, f.node, f.rate)
-        traj = smooth_path(
-            pts,
-            sm,
-            min_turn_radius=config.min_turn_radius,
-            cruise_speed=config.cruise_speed,
-            max_accel=config.max_accel,
-            dt=config.dt,
-        )
-        geom.append(traj.geometry)
+        geom.append(smooth_geometry(pts, sm, config))
     path = np.concatenate(geom)
     return {
         "length_m": float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))),

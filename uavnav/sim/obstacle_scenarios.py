@@ -42,7 +42,7 @@ from uavnav.io.route import Route
 from uavnav.sim.camera import PinholeCamera, base_to_camera
 from uavnav.sim.flight import SensorNoise
 from uavnav.sim.terrain import fractal_terrain
-from uavnav.sim.world import Box, Cylinder, World
+from uavnav.sim.world import Box, Cylinder, World, _ground_range
 
 CENTER = (-122.2740, 37.3190)  # WGS 84 lon, lat of the worlds' centre (the samples' area)
 CRS = "EPSG:32610"
@@ -159,15 +159,6 @@ class _Layout:
             path_xy=line,
             props={"agl_m": agl, "source": "uavnav.sim.obstacle_scenarios", "max_terrain_m": float(g.max())},
         )
-
-
-def _ground_range(hf: Heightfield, c, rad: float) -> tuple[float, float]:
-    a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-    rr = np.array([0.0, 0.5, 1.0]) * rad
-    x = c[0] + (rr[:, None] * np.cos(a)[None, :]).ravel()
-    y = c[1] + (rr[:, None] * np.sin(a)[None, :]).ravel()
-    h = hf.height(x, y)
-    return float(h.min()), float(h.max())
 
 
 AGL = 20.0  # m, the scenarios' flight height above ground
