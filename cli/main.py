@@ -18,6 +18,7 @@ _COMMANDS = {
     "plan-local": ("plan_local", "plan_local"),
     "simulate": ("simulate", "simulate"),
     "merge-riskmaps": ("merge_riskmaps", "merge_riskmaps"),
+    "fly": ("fly", "fly"),
 }
 
 
@@ -82,6 +83,7 @@ def cli() -> None:
       plan-local     riskmap.tif   -> local.geojson   tactical planner (dynamic programming)
       simulate       (world, seed) -> dem.tif, flight.mcap, truth  synthetic data with truth
       merge-riskmaps OUTDIR ...    -> riskmap.tif     maps built separately, merged exactly
+      fly            (world, route) -> flight.mcap, riskmap.tif, fly.json  closed loop in the simulator
 
     Units are metres, seconds and radians; map coordinates are in the DEM's projected
     CRS (x east, y north, z metres AMSL); lon/lat are WGS 84 degrees.

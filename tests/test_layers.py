@@ -2,7 +2,8 @@
 
 The library is layered ::
 
-    cli/, benchmarks/          combine stages (the only places that may)
+    cli/, benchmarks/          combine stages
+    loop                       the closed loop: the one library layer combining stages and sim
     strategic  vision  riskmap  tactical     the paper's stages: independent of each other
     sim                        the simulator: a world with ground truth, never used by the product
     io                         every file format, once
@@ -67,6 +68,8 @@ ALLOWED = {
     **{s: {"core", "io", s} for s in STAGES},
     # application layer: one map from a fleet's logs (vision + risk map)
     "fleet": {"core", "io", "fleet", *STAGES},
+    # the closed loop (uavnav fly): the one library layer that combines the stages and the simulator
+    "loop": {"core", "io", "sim", "loop", *STAGES},
 }
 
 
