@@ -106,9 +106,12 @@ def flight_increment(task: FlightTask) -> Increment:
     from uavnav.vision.pipeline import DepthPipeline
 
     if task.numba_threads:
+        # one task per core: the kernels' own threads (numba, OpenCV) would only oversubscribe it
+        import cv2
         import numba
 
         numba.set_num_threads(min(task.numba_threads, numba.config.NUMBA_NUM_THREADS))
+        cv2.setNumThreads(task.numba_threads)
     t0 = time.perf_counter()
     log, setup = _open_setup(task.log, task.vision, task.crs)
     with log:
