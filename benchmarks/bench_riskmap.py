@@ -282,11 +282,29 @@ def cli_riskmap(log_path: Path, truth: Truth, args) -> RiskMap:
     ).map
 
 
-def run_flight(log_path: Path, args) -> dict:
+def image_camera(log_path: Path, truth: Truth):
+    """The pinhole camera of the images the pipeline sees (the log's undistorted ``K``).
+
+    Without lens distortion it is the simulated camera; with it, the valid-region pinhole
+    the reader undistorts to, so the true depth and the visibility are those of the
+    pipeline's pixels.
+    """
+    from uavnav.io.flightlog import open_log
+    from uavnav.sim.camera import PinholeCamera
+
+    with open_log(log_path) as log:
+        K = log.camera.K
+    return PinholeCamera(truth.width, truth.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+
+
+def run_flight(log_path: Path, args, on_frame=None) -> dict:
+    """Score one flight (module docstring); ``on_frame(i, depth_frame, true_depth)`` is called
+    for every frame with estimated depth (the true depth at the true pose, same pixels)."""
     truth_path = log_path.with_name(log_path.name.replace(".mcap", ".truth.npz"))
     truth = Truth.load(truth_path)
     n = len(truth) if args.frames is None else min(args.frames, len(truth))
-    K, w, h = truth.K, truth.width, truth.height
+    cam = image_camera(log_path, truth)
+    K, w, h = cam.K, truth.width, truth.height
     T_true = truth.T_map_cam[:n]
     if args.pose == "odom":
         T_use, cov = odom_poses(log_path, truth, args.odom_smoothing, args.heading_window)
@@ -333,12 +351,17 @@ def run_flight(log_path: Path, args) -> dict:
             cache_file.parent.mkdir(parents=True, exist_ok=True)
             cache = np.lib.format.open_memmap(cache_file, "w+", np.float32, (len(truth), h, w))
             for i in range(len(truth)):
-                cache[i] = truth.depth(i)
+                cache[i] = truth.depth(i, cam)
             cache.flush()
+    t_est = 0.0
     for i in range(n):
-        d_true = truth.depth(i) if cache is None else np.asarray(cache[i])
+        d_true = truth.depth(i, cam) if cache is None else np.asarray(cache[i])
         if est is not None:
+            te = time.perf_counter()
             df = est.next()
+            t_est += time.perf_counter() - te
+            if on_frame is not None:
+                on_frame(i, df, d_true)
             depth, var = df.depth, df.var
             if abs(df.stamp - truth.stamps[i]) > 1e-6:
                 raise RuntimeError(f"frame {i}: log stamp {df.stamp} != truth stamp {truth.stamps[i]}")
@@ -383,6 +406,8 @@ def run_flight(log_path: Path, args) -> dict:
             print(f"  frame {i + 1}/{n}", file=sys.stderr)
 
     R = rm.probability().ravel()
+    res_extra = {"T_used": T_use, "T_true": T_true, "depth_seconds": t_est,
+                 "terrain_fixes": list(est.pipeline.terrain_fixes) if est is not None else []}
     obstacle = obst.ravel() >= 0.5
     free = (terr.ravel() == 0) & (obst.ravel() == 0)
     res = {
@@ -392,6 +417,7 @@ def run_flight(log_path: Path, args) -> dict:
         "cells": int(R.size),
         "depth": args.depth,
         "pose": args.pose,
+        **res_extra,
     }
     maps = {"uavnav": R}
     if rm_mean is not None:
@@ -484,7 +510,8 @@ def depth_param(text: str) -> tuple[str, object]:
         return key, val
 
 
-def main(argv=None) -> int:
+def parser() -> argparse.ArgumentParser:
+    """The benchmark's options (also how benchmarks/bench_suite.py configures :func:`run_flight`)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("logs", nargs="*", type=Path, default=[Path("samples/flight.mcap")])
     ap.add_argument("--depth", choices=["noisy", "estimated"], default="estimated")
@@ -532,7 +559,11 @@ def main(argv=None) -> int:
                     help="threads of the map-update kernel (numba; default: all cores)")
     ap.add_argument("--no-mean", dest="mean", action="store_false",
                     help="skip the twin map with the footprint's values averaged (--footprint-rank 0)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     global GEOID_SOURCE
     GEOID_SOURCE = args.geoid
     args.depth_param = dict(args.depth_param or [])

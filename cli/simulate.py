@@ -5,12 +5,25 @@ The scenario is :func:`uavnav.sim.scenario.simulate`; this module declares its o
 
 from __future__ import annotations
 
+import dataclasses
+
 import click
+from click.core import ParameterSource
 
-from uavnav.sim import scenario
+from uavnav.sim import scenario, suite
 from uavnav.sim.flight import NOISE_TEXT, NOISE_UNITS, SensorNoise
+from uavnav.sim.render import TEXTURES
 
-from .options import agl_opt, echo, geoid_offset_opt, handle_errors, png_opt, progress, route_opt
+from .options import (
+    agl_opt,
+    echo,
+    floats_callback,
+    geoid_offset_opt,
+    handle_errors,
+    png_opt,
+    progress,
+    route_opt,
+)
 
 D = scenario.SimulationConfig()  # the defaults
 
@@ -35,9 +48,14 @@ Outputs in OUTDIR:
                    terrain, obstacles, noise figures; true depth re-rendered on demand
 
 \b
-Frames: map = x east, y north in the CRS, z m AMSL; odom = ENU at the origin
-(the start point on the ground); base_link FLU; camera_optical x right, y down,
-z forward. Units: metres, seconds, radians (degrees where an option says so).
+Frames: map = x east, y north in the CRS, z m AMSL; odom = ENU tangent frame at the
+geodetic origin (the start point on the ground, REP 105); base_link FLU;
+camera_optical x right, y down, z forward. Units: metres, seconds, radians (degrees
+where an option says so).
+
+\b
+Scenario suite: --scenario NAME starts from one of the suite's seeded worlds x flights
+(--list-scenarios prints them); options given on the command line override it.
 
 \b
 Sensor noise (1 sigma; change with --noise NAME=VALUE; defaults in brackets):
@@ -77,8 +95,14 @@ def _pair(v) -> str:
 
 
 @click.command("simulate", help=HELP, context_settings={"max_content_width": 100})
-@click.option("-o", "--outdir", type=click.Path(file_okay=False), required=True,
-              help="Output directory: dem.tif, NAME.mcap, NAME.truth.npz (written together, or none).")
+@click.option("-o", "--outdir", type=click.Path(file_okay=False), default=None,
+              help="Output directory: dem.tif, NAME.mcap, NAME.truth.npz (written together, or none). "
+                   "Required unless --list-scenarios.")
+@click.option("--scenario", "scenario_name", default=None, metavar="NAME",
+              help="Start from this scenario of the suite (its name or number); options given "
+                   "explicitly override its settings.")
+@click.option("--list-scenarios", is_flag=True,
+              help="Print the scenario suite (name, half, settings) and exit.")
 @click.option("--name", default=D.name, show_default=True, help="Base name of the log and truth files.")
 @click.option("--seed", type=int, default=D.seed, show_default=True,
               help="Random seed: terrain, obstacles, attitude disturbance and all sensor noise. "
@@ -124,12 +148,20 @@ def _pair(v) -> str:
               help="Horizontal field of view, degrees (square pixels, centred principal point).")
 @click.option("--pitch", type=click.FloatRange(-10, 90), default=D.pitch, show_default=True,
               help="Camera depression below the body's forward axis, degrees (positive looks down).")
+@click.option("--distortion", "dist", callback=floats_callback((5,), "k1,k2,p1,p2,k3"), default=None,
+              metavar="K1,K2,P1,P2,K3",
+              help="plumb_bob lens distortion of the rendered images (written to the CameraInfo); "
+                   "default none.")
 @click.option("--buildings", type=click.FloatRange(0), default=D.buildings, show_default=True,
               help="Buildings (yawed boxes, 6-25 m tall) per 100 m of flight line.")
 @click.option("--trees", type=click.FloatRange(0), default=D.trees, show_default=True,
               help="Trees (cylinders r 1.5-4 m, 8-30 m tall) per 100 m of flight line.")
 @click.option("--poles", type=click.FloatRange(0), default=D.poles, show_default=True,
               help="Poles/towers (thin cylinders, 0.7-1.6 x --agl tall) per 100 m of flight line.")
+@click.option("--crowns", type=click.FloatRange(0), default=D.crowns, show_default=True,
+              help="Tree-like crowns (a ball r 1.5-5 m on a trunk) per 100 m of flight line.")
+@click.option("--pole-radius", callback=floats_callback((2,), "min,max"), default=None, metavar="MIN,MAX",
+              help=f"Range of the pole radii, metres [default: {_pair(D.pole_radius)}].")
 @click.option("--corridor", type=click.FloatRange(5, 1000), default=D.corridor, show_default=True,
               help="Obstacles are placed within this distance of the flight line, metres.")
 @click.option("--noise", multiple=True, callback=_noise_overrides, metavar="NAME=VALUE",
@@ -140,9 +172,40 @@ def _pair(v) -> str:
               help="ros2: ROS 2 messages in CDR (ros2msg schemas); protobuf: Foxglove schemas.")
 @click.option("--compressed", type=click.Choice(scenario.COMPRESSIONS), default=D.compressed,
               show_default=True, help="Log CompressedImage (jpeg/png) instead of raw mono8 images.")
-@handle_errors(flags={"dem_path": "--dem", "route_path": "--route", "noise": "--noise"})
-def simulate(outdir, png, noise, **settings) -> None:
-    config = scenario.SimulationConfig(noise=SensorNoise(**noise), **settings)
+@click.option("--jpeg-quality", type=click.IntRange(1, 100), default=D.jpeg_quality, show_default=True,
+              help="JPEG quality with --compressed jpeg.")
+@click.option("--texture", type=click.Choice(tuple(TEXTURES)), default=D.texture, show_default=True,
+              help="Terrain texture: grass, rock, snow (bright, little texture) or urban (blocks).")
+@click.option("--exposure", type=click.FloatRange(0.05, 20), default=D.exposure, show_default=True,
+              help="Radiance gain of the camera (1 nominal; the sensor saturates at 255 DN).")
+@click.option("--ambient", type=click.FloatRange(0, 1), default=D.ambient, show_default=True,
+              help="Ambient fraction of the illumination.")
+@click.option("--sun-elevation", type=click.FloatRange(0, 90, min_open=True), default=None,
+              help="Sun elevation above the horizon, degrees [default: 55, from the south-west].")
+@click.option("--sun-azimuth", type=float, default=D.sun_azimuth, show_default=True,
+              help="Sun azimuth clockwise from north, degrees (with --sun-elevation).")
+@click.option("--shadows/--no-shadows", default=D.shadows, show_default=True, help="Cast shadows.")
+@click.option("--imu-orientation/--no-imu-orientation", default=D.imu_orientation, show_default=True,
+              help="The IMU reports an orientation; without, rates and accelerations only (REP 145).")
+@handle_errors(flags={"dem_path": "--dem", "route_path": "--route", "noise": "--noise",
+                     "dist": "--distortion",
+                     "scenario": "--scenario"})
+def simulate(outdir, png, noise, scenario_name, list_scenarios, **settings) -> None:
+    if list_scenarios:
+        for sc in suite.SUITE:
+            click.echo(sc.describe())
+        return
+    if outdir is None:
+        raise click.UsageError("Missing option '-o' / '--outdir'.")
+    settings = {k: v for k, v in settings.items() if v is not None or k == "max_frames"}
+    if scenario_name is None:
+        config = scenario.SimulationConfig(noise=SensorNoise(**noise), **settings)
+    else:
+        base = suite.scenario(scenario_name).config
+        ctx = click.get_current_context()
+        given = {k: v for k, v in settings.items()
+                 if ctx.get_parameter_source(k) == ParameterSource.COMMANDLINE}
+        config = dataclasses.replace(base, noise=dataclasses.replace(base.noise, **noise), **given)
     summary = scenario.simulate(config, outdir, png=png,
                                 progress=lambda frames: progress(frames, label="rendering"))
     for line in summary.lines():

@@ -471,7 +471,7 @@ def test_intrinsics_override_with_distortion_undistorts(flights):
     _, _, imgs, log = _poses(d / "ros2.mcap", intrinsics=text)
     _, _, raw, _ = _poses(d / "ros2.mcap")
     np.testing.assert_allclose(log.camera.dist[:2], [-0.2, 0.05])
-    ref = cv2.undistort(raw[0], K, log.camera.dist)
+    ref = cv2.undistort(raw[0], K, log.camera.dist, None, log.camera.K)  # to the valid-region pinhole
     assert np.mean(np.abs(imgs[0].astype(float) - ref)) < 1.0
     assert np.mean(np.abs(imgs[0].astype(float) - raw[0])) > 3.0
 

@@ -28,9 +28,10 @@ ENU_ROOTS = {"odom", "map", "world", "earth", "enu"}
 class CameraModel:
     """Pinhole camera of the (undistorted) images.
 
-    K : (3, 3) intrinsics in pixels; dist : distortion coefficients of the raw images
-    (OpenCV order k1, k2, p1, p2, k3; frames are already undistorted with them);
-    width, height : pixels; T_base_cam : (4, 4) camera optical frame -> base_link (m).
+    K : (3, 3) intrinsics in pixels of the undistorted images; dist : plumb_bob distortion
+    coefficients of the raw images (OpenCV order k1, k2, p1, p2, k3); width, height :
+    pixels; T_base_cam : (4, 4) camera optical frame -> base_link (m); K_raw : (3, 3) the
+    raw images' intrinsics (the log's K; equal to K without distortion).
     """
 
     K: np.ndarray
@@ -39,6 +40,36 @@ class CameraModel:
     height: int
     T_base_cam: np.ndarray
     frame_id: str = "camera_optical"
+    K_raw: np.ndarray | None = None
+
+    @property
+    def distorted(self) -> bool:
+        return bool(self.dist.size and np.any(self.dist))
+
+    def undistort_maps(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """OpenCV remap tables raw -> undistorted images (``cv2.remap``), None without distortion."""
+        if not self.distorted:
+            return None
+        import cv2
+
+        return cv2.initUndistortRectifyMap(self.K_raw, self.dist, None, self.K, (self.width, self.height),
+                                           cv2.CV_16SC2)
+
+
+def undistorted_matrix(K: np.ndarray, dist: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Intrinsics (3, 3) of the undistorted images of a plumb_bob camera, same size.
+
+    The largest field of view whose every pixel images inside the raw frame
+    (``cv2.getOptimalNewCameraMatrix`` with alpha 0): no invalid border, and with barrel
+    distortion (k1 < 0) a wider view than the raw ``K`` would keep.
+    """
+    import cv2
+
+    if not np.any(dist):
+        return np.asarray(K, float).copy()
+    Kn, _roi = cv2.getOptimalNewCameraMatrix(np.asarray(K, float), np.asarray(dist, float), (width, height),
+                                             0.0, (width, height), centerPrincipalPoint=False)
+    return np.asarray(Kn, float)
 
 
 def parse_intrinsics(text: str) -> tuple[np.ndarray, np.ndarray]:
@@ -165,4 +196,6 @@ def camera_model(*, info, intrinsics: tuple[np.ndarray, np.ndarray] | None, firs
     frame_id = (frame_id or "camera_optical").lstrip("/")
     if T_base_cam is None:
         T_base_cam = extrinsic_from_tf(tfs, base, frame_id)
-    return CameraModel(K, dist, width, height, np.asarray(T_base_cam, float), frame_id)
+    dist = np.zeros(5) if dist.size == 0 else np.asarray(dist, float)
+    K_und = undistorted_matrix(K, dist, width, height)
+    return CameraModel(K_und, dist, width, height, np.asarray(T_base_cam, float), frame_id, K_raw=K)

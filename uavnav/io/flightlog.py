@@ -225,10 +225,7 @@ class FlightLog:
             raise InputError(f"{self.path}: odometry topic {self.topics['odom']} has fewer than "
                              "2 usable messages")
         cam = self.camera
-        maps = None
-        if cam.dist.size and np.any(cam.dist):
-            maps = cv2.initUndistortRectifyMap(cam.K, cam.dist, None, cam.K, (cam.width, cam.height),
-                                               cv2.CV_16SC2)
+        maps = cam.undistort_maps()  # to the pinhole cam.K that keeps the valid region
         heap: list = []
         last = -np.inf
         n_out = n_late = n_nopose = n_size = 0

@@ -151,16 +151,18 @@ def msgdef(datatype: str, *, qualified: bool = False, order: Sequence[str] | Non
     return "\n".join(parts) + "\n"
 
 
-def camera_info(header: dict, width: int, height: int, K) -> dict:
-    """A ``sensor_msgs/msg/CameraInfo`` message: pinhole ``K`` (3, 3) pixels, no distortion.
+def camera_info(header: dict, width: int, height: int, K, dist=(0.0,) * 5) -> dict:
+    """A ``sensor_msgs/msg/CameraInfo`` message: pinhole ``K`` (3, 3) pixels, plumb_bob ``dist``.
 
-    ``P = [K | 0]``, ``R = I``, plumb-bob distortion with zero coefficients, full-image ROI.
+    ``P = [K | 0]``, ``R = I``, plumb-bob distortion k1, k2, p1, p2, k3 (default zeros),
+    full-image ROI.
     """
     K = np.asarray(K, float)
     P = np.hstack([K, np.zeros((3, 1))])
     return {
         "header": header, "height": int(height), "width": int(width), "distortion_model": "plumb_bob",
-        "d": [0.0] * 5, "k": K.ravel().tolist(), "r": np.eye(3).ravel().tolist(), "p": P.ravel().tolist(),
+        "d": [float(x) for x in dist], "k": K.ravel().tolist(), "r": np.eye(3).ravel().tolist(),
+        "p": P.ravel().tolist(),
         "binning_x": 0, "binning_y": 0,
         "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
     }

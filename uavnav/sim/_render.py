@@ -9,7 +9,7 @@ the CRS, z metres AMSL.
 import numba as nb
 import numpy as np
 
-from uavnav.sim.world import BOX, CYLINDER, SKY, TERRAIN
+from uavnav.sim.world import BOX, CYLINDER, SKY, SPHERE, TERRAIN
 
 
 @nb.njit(cache=True, inline="always")
@@ -210,18 +210,28 @@ def _stretch(n, gain):
 
 
 @nb.njit(cache=True)
-def _albedo(kind, mat, obj, px, py, pz, nz, footprint):
-    """Surface reflectance in (0, 1) from the material and a world-anchored texture."""
+def _albedo(kind, mat, obj, px, py, pz, nz, footprint, tex):
+    """Surface reflectance in (0, 1) from the material and a world-anchored texture.
+
+    ``tex`` (terrain texture, :data:`uavnav.sim.render.TEXTURES`): patch wavelength (m),
+    patch base and amplitude, fine wavelength (m), fine octaves and gain, contrast
+    stretch, block size (m; > 0 quantises the patch layer into blocks: urban lots).
+    """
     # Shift coordinates so the hash sees moderate integers (UTM coordinates are ~1e6 m).
     qx = px - 500000.0
     qy = py - 4000000.0
     if kind == TERRAIN:
-        patch = _fbm(qx, qy, pz, 120.0, 3, 0.5, footprint, 11)  # fields vs scrub, tens of metres
-        fine = _fbm(qx, qy, pz, 16.0, 9, 0.72, footprint, 23)   # 16 m down to 6 cm
-        base = 0.18 + 0.42 * patch
+        bx, by, bz, bf = qx, qy, pz, footprint
+        if tex[7] > 0.0:  # lots and streets: the patch layer constant per block
+            bx = (np.floor(qx / tex[7]) + 0.5) * tex[7]
+            by = (np.floor(qy / tex[7]) + 0.5) * tex[7]
+            bz, bf = 0.0, 1e-6
+        patch = _fbm(bx, by, bz, tex[0], 3, 0.5, bf, 11)
+        fine = _fbm(qx, qy, pz, tex[3], int(tex[4]), tex[5], footprint, 23)
+        base = tex[1] + tex[2] * patch
         if nz < 0.8:  # steep slopes: bare, lighter soil and rock
             base += 0.25 * (0.8 - nz)
-        return base * _stretch(fine, 2.8)
+        return base * _stretch(fine, tex[6])
     seed = 101 + 7 * obj
     if mat == 0:  # building: walls lighter, roof darker, panel texture
         fine = _fbm(qx, qy, pz, 4.0, 7, 0.7, footprint, seed)
@@ -235,11 +245,12 @@ def _albedo(kind, mat, obj, px, py, pz, nz, footprint):
 
 
 @nb.njit(cache=True)
-def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
+def _obstacles(boxes, cyls, sphs, ox, oy, oz, rx, ry, rz, tbest):
     """Nearest obstacle hit: (t, kind, stable id, material, nx, ny, nz).
 
     ``boxes`` rows: cx, cy, hx, hy, cos yaw, sin yaw, z_base, z_top, material, id;
-    ``cyls`` rows: cx, cy, r, z_base, z_top, material, id.
+    ``cyls`` rows: cx, cy, r, z_base, z_top, material, id; ``sphs`` rows: cx, cy, cz, r,
+    material, id (the ray is a unit vector).
     """
     kind = SKY
     idx = -1
@@ -325,27 +336,49 @@ def _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, tbest):
                     idx = int(cyls[k, 6])
                     mat = int(cyls[k, 5])
                     nxo, nyo, nzo = 0.0, 0.0, 1.0
+    for k in range(sphs.shape[0]):
+        px = ox - sphs[k, 0]
+        py = oy - sphs[k, 1]
+        pz = oz - sphs[k, 2]
+        r = sphs[k, 3]
+        bq = px * rx + py * ry + pz * rz
+        cc = px * px + py * py + pz * pz - r * r
+        if cc < 0.0:
+            continue  # optical centre inside the sphere
+        disc = bq * bq - cc
+        if disc < 0.0:
+            continue
+        tt = -bq - np.sqrt(disc)
+        if 0.0 < tt < tbest:
+            tbest = tt
+            kind = SPHERE
+            idx = int(sphs[k, 5])
+            mat = int(sphs[k, 4])
+            nxo, nyo, nzo = (px + tt * rx) / r, (py + tt * ry) / r, (pz + tt * rz) / r
     return tbest, kind, idx, mat, nxo, nyo, nzo
 
 
 @nb.njit(cache=True)
-def render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, zmax,
-                  xmin, xmax, ymin, ymax, tile_lip, tile_max, tile, boxes, cyls, all_boxes, all_cyls,
-                  sun, ambient, haze_range, max_range, shade, shadows, out_img, out_depth, out_kind):
+def render_kernel(R, o, rays, pix, z, x0, y0, dx, dy, lip, zmax,
+                  xmin, xmax, ymin, ymax, tile_lip, tile_max, tile, boxes, cyls, sphs,
+                  all_boxes, all_cyls, all_sphs, sun, ambient, exposure, tex, haze_range, max_range,
+                  shade, shadows, out_img, out_depth, out_kind):
     """Ray-cast one frame into ``out_img`` (radiance, DN), ``out_depth`` (m) and ``out_kind``.
 
-    One ray per pixel centre of the pinhole (fx, fy, cx, cy) at ``o`` with rotation ``R``
-    (camera optical -> map); the terrain grid ``z`` with its bounds, Lipschitz bound and
-    per-tile bounds as packed by :class:`uavnav.sim.render.Scene`; ``boxes`` / ``cyls``
-    the obstacles in front of the camera, ``all_boxes`` / ``all_cyls`` every obstacle
-    (shadow rays).
+    One ray per pixel centre: ``rays`` (H, W, 2) holds the normalised optical-frame
+    direction (x/z, y/z) each pixel images (through the lens model), ``pix`` the pixel
+    angle (rad, texture filtering); camera at ``o`` with rotation ``R`` (camera optical ->
+    map); the terrain grid ``z`` with its bounds, Lipschitz bound and per-tile bounds as
+    packed by :class:`uavnav.sim.render.Scene`; ``boxes`` / ``cyls`` / ``sphs`` the
+    obstacles in front of the camera, ``all_*`` every obstacle (shadow rays); ``exposure``
+    scales the radiance before the sensor saturates at 255 DN; ``tex`` the terrain texture.
     """
     ox, oy, oz = o[0], o[1], o[2]
-    pix = 1.0 / fx  # pixel angle at the centre, radians
+    height, width = rays.shape[0], rays.shape[1]
     for v in range(height):
         for u in range(width):
-            a0 = (u - cx) / fx
-            a1 = (v - cy) / fy
+            a0 = rays[v, u, 0]
+            a1 = rays[v, u, 1]
             nrm = np.sqrt(a0 * a0 + a1 * a1 + 1.0)
             c0 = a0 / nrm
             c1 = a1 / nrm
@@ -353,7 +386,8 @@ def render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, z
             rx = R[0, 0] * c0 + R[0, 1] * c1 + R[0, 2] * c2
             ry = R[1, 0] * c0 + R[1, 1] * c1 + R[1, 2] * c2
             rz = R[2, 0] * c0 + R[2, 1] * c1 + R[2, 2] * c2
-            tob, kind, idx, mat, nxo, nyo, nzo = _obstacles(boxes, cyls, ox, oy, oz, rx, ry, rz, max_range)
+            tob, kind, idx, mat, nxo, nyo, nzo = _obstacles(boxes, cyls, sphs, ox, oy, oz, rx, ry, rz,
+                                                             max_range)
             tter = _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax, tile_lip, tile_max, tile,
                           ox, oy, oz, rx, ry, rz, tob)
             if tter < tob:
@@ -376,7 +410,8 @@ def render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, z
                 out_depth[v, u] = np.inf
                 if shade:
                     el = rz if rz > 0.0 else 0.0
-                    out_img[v, u] = 205.0 - 70.0 * el
+                    sky = exposure * (205.0 - 70.0 * el)
+                    out_img[v, u] = sky if sky < 255.0 else 255.0
                 continue
             out_depth[v, u] = t * c2
             if shade:
@@ -387,7 +422,7 @@ def render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, z
                 if cosi < 0.15:
                     cosi = 0.15
                 footprint = t * pix / cosi
-                alb = _albedo(kind, mat, idx, px, py, pz, nzo, footprint)
+                alb = _albedo(kind, mat, idx, px, py, pz, nzo, footprint, tex)
                 lam = nxo * sun[0] + nyo * sun[1] + nzo * sun[2]
                 if lam < 0.0:
                     lam = 0.0
@@ -397,11 +432,13 @@ def render_kernel(R, o, fx, fy, cx, cy, width, height, z, x0, y0, dx, dy, lip, z
                     sx = px + 0.02 * nxo
                     sy = py + 0.02 * nyo
                     sz = pz + 0.02 * nzo
-                    tsh = _obstacles(all_boxes, all_cyls, sx, sy, sz, sun[0], sun[1], sun[2], max_range)[0]
+                    tsh = _obstacles(all_boxes, all_cyls, all_sphs, sx, sy, sz, sun[0], sun[1], sun[2],
+                                     max_range)[0]
                     if tsh < max_range or _march(z, x0, y0, dx, dy, lip, zmax, xmin, xmax, ymin, ymax,
                                                  tile_lip, tile_max, tile, sx, sy, sz, sun[0], sun[1],
                                                  sun[2], max_range) < np.inf:
                         lam = 0.0
                 val = 255.0 * alb * (ambient + (1.0 - ambient) * lam)
                 hz = 1.0 - np.exp(-t / haze_range)
-                out_img[v, u] = val * (1.0 - hz) + 190.0 * hz
+                val = exposure * (val * (1.0 - hz) + 190.0 * hz)
+                out_img[v, u] = val if val < 255.0 else 255.0

@@ -1,4 +1,15 @@
-"""Pinhole camera: intrinsics, the body-to-camera extrinsic, projections.
+"""Camera: pinhole intrinsics with plumb_bob lens distortion, the body-to-camera extrinsic.
+
+The lens model is ROS's ``plumb_bob`` (OpenCV's 5-coefficient Brown-Conrady model): a ray
+with normalised coordinates (x, y) = (X/Z, Y/Z), r^2 = x^2 + y^2, is imaged at
+
+    x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2)
+    y_d = y (1 + k1 r^2 + k2 r^4 + k3 r^6) + p1 (r^2 + 2 y^2) + 2 p2 x y
+    u = fx x_d + cx,  v = fy y_d + cy
+
+(Brown 1966; OpenCV ``projectPoints``). The renderer casts each pixel's ray through the
+inverse of this map (:meth:`PinholeCamera.pixel_rays`, Newton iterations), so a distorted
+image is rendered as the lens would image the scene.
 
 Frames:
 
@@ -12,14 +23,14 @@ Transforms ``T_a_b`` (4x4) map points in frame b to frame a: ``p_a = T_a_b @ p_b
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 
 @dataclass(frozen=True)
 class PinholeCamera:
-    """Ideal pinhole camera (no distortion; ``plumb_bob`` with zero coefficients).
+    """Pinhole camera with ``plumb_bob`` distortion (module docstring; zeros = ideal pinhole).
 
     Attributes
     ----------
@@ -29,6 +40,8 @@ class PinholeCamera:
         Focal lengths, pixels.
     cx, cy : float
         Principal point, pixels.
+    dist : (5,) float
+        Distortion coefficients k1, k2, p1, p2, k3 (OpenCV / ROS ``D`` order).
     """
 
     width: int
@@ -37,14 +50,67 @@ class PinholeCamera:
     fy: float
     cx: float
     cy: float
+    dist: tuple = field(default=(0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def __post_init__(self):
+        d = tuple(float(x) for x in self.dist) + (0.0,) * (5 - len(self.dist))
+        if len(d) != 5:
+            raise ValueError("dist holds 5 coefficients k1, k2, p1, p2, k3")
+        object.__setattr__(self, "dist", d)
 
     @classmethod
-    def from_hfov(cls, width: int, height: int, hfov_deg: float) -> PinholeCamera:
-        """Square pixels, centred principal point, horizontal field of view in degrees."""
+    def from_hfov(cls, width: int, height: int, hfov_deg: float, dist=(0.0,) * 5) -> PinholeCamera:
+        """Square pixels, centred principal point, horizontal field of view in degrees.
+
+        The focal length is that of the ideal pinhole with this field of view; with
+        distortion the true field of view differs by the lens's radial scaling at the edge.
+        """
         if not (1.0 < hfov_deg < 179.0):
             raise ValueError("horizontal field of view must be in (1, 179) degrees")
         f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
-        return cls(int(width), int(height), float(f), float(f), (width - 1) / 2.0, (height - 1) / 2.0)
+        return cls(int(width), int(height), float(f), float(f), (width - 1) / 2.0, (height - 1) / 2.0,
+                   tuple(dist))
+
+    @property
+    def distorted(self) -> bool:
+        return any(self.dist)
+
+    def distort(self, xy: np.ndarray) -> np.ndarray:
+        """Normalised ideal coordinates (..., 2) -> normalised distorted coordinates (..., 2)."""
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = np.asarray(xy, float)[..., 0], np.asarray(xy, float)[..., 1]
+        r2 = x * x + y * y
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        return np.stack([x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                         y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y], axis=-1)
+
+    def undistort(self, xy_d: np.ndarray, iterations: int = 30) -> np.ndarray:
+        """Inverse of :meth:`distort` by Newton's method on the 2x2 Jacobian, (..., 2).
+
+        Converges to < 1e-12 in a few iterations wherever the model is monotonic (the
+        image of any real lens); starts from the distorted point.
+        """
+        xd = np.asarray(xy_d, float)
+        if not self.distorted:
+            return xd.copy()
+        k1, k2, p1, p2, k3 = self.dist
+        p = xd.copy()
+        for _ in range(iterations):
+            x, y = p[..., 0], p[..., 1]
+            r2 = x * x + y * y
+            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d rad / d r2
+            f = self.distort(p) - xd
+            jxx = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x
+            jyy = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
+            jxy = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y  # = d x_d / dy = d y_d / dx
+            det = jxx * jyy - jxy * jxy
+            step = np.stack([(jyy * f[..., 0] - jxy * f[..., 1]) / det,
+                             (jxx * f[..., 1] - jxy * f[..., 0]) / det], axis=-1)
+            p = p - step
+            if np.nanmax(np.abs(step)) < 1e-13:
+                break
+        return p
 
     @property
     def K(self) -> np.ndarray:
@@ -57,27 +123,32 @@ class PinholeCamera:
         return 2.0 * np.arctan(self.width / (2.0 * self.fx))
 
     def pixel_rays(self) -> np.ndarray:
-        """(H, W, 3) ray directions in the optical frame with z = 1 (not unit length)."""
+        """(H, W, 3) ray directions in the optical frame with z = 1 (not unit length).
+
+        The ray each pixel centre images: its distorted normalised coordinates mapped
+        through the inverse lens model (:meth:`undistort`).
+        """
         u = np.arange(self.width, dtype=np.float64)
         v = np.arange(self.height, dtype=np.float64)
         uu, vv = np.meshgrid(u, v)
-        return np.stack([(uu - self.cx) / self.fx, (vv - self.cy) / self.fy, np.ones_like(uu)], axis=-1)
+        xy = self.undistort(np.stack([(uu - self.cx) / self.fx, (vv - self.cy) / self.fy], axis=-1))
+        return np.concatenate([xy, np.ones_like(uu)[..., None]], axis=-1)
 
     def project(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Project (..., 3) optical-frame points; returns (..., 2) pixels and (...,) depth z."""
+        """Project (..., 3) optical-frame points through the lens; (..., 2) pixels and (...,) depth z."""
         p = np.asarray(p_cam, dtype=float)
         z = p[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], axis=-1)
-        return uv, z
+            xy = self.distort(np.stack([p[..., 0] / z, p[..., 1] / z], axis=-1))
+        return np.stack([self.fx * xy[..., 0] + self.cx, self.fy * xy[..., 1] + self.cy], axis=-1), z
 
     def backproject(self, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """(..., 2) pixels and (...,) depth along the optical axis to (..., 3) optical-frame points."""
         uv = np.asarray(uv, dtype=float)
         d = np.asarray(depth, dtype=float)
-        x = (uv[..., 0] - self.cx) / self.fx * d
-        y = (uv[..., 1] - self.cy) / self.fy * d
-        return np.stack([x, y, d], axis=-1)
+        xy = self.undistort(np.stack([(uv[..., 0] - self.cx) / self.fx, (uv[..., 1] - self.cy) / self.fy],
+                                     axis=-1))
+        return np.stack([xy[..., 0] * d, xy[..., 1] * d, d], axis=-1)
 
 
 # Optical frame axes expressed in FLU body axes for a camera looking straight forward:

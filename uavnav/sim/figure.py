@@ -61,7 +61,8 @@ def write_overview(path, truth: Truth, images: np.ndarray, line: np.ndarray) -> 
             xy = corners @ np.array([[c, s_], [-s_, c]]) + [o.cx, o.cy]
             ax.add_patch(Polygon(xy, fc="saddlebrown", ec="k", lw=0.5))
         else:
-            ax.add_patch(Circle((o.cx, o.cy), max(o.r, 1.0), fc="darkgreen" if o.kind == "tree" else "k",
+            green = o.kind in ("tree", "crown")
+            ax.add_patch(Circle((o.cx, o.cy), max(o.r, 1.0), fc="darkgreen" if green else "k",
                                 ec="k", lw=0.5))
     ax.set_xlim(ext[0], ext[1])
     ax.set_ylim(ext[2], ext[3])

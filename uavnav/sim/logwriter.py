@@ -55,7 +55,10 @@ class LogInputs:
     """Everything one flight log holds.
 
     epoch_ns : int  — log time of t = 0 (ns); camera_t (N,) s; images (N, H, W) uint8;
-    camera, T_base_cam (4x4, camera optical -> base_link); sensors; origin (LocalFrame).
+    camera (its plumb_bob coefficients go into the CameraInfo), T_base_cam (4x4, camera
+    optical -> base_link); sensors; origin (LocalFrame); imu_orientation: False writes the
+    IMU without orientation (zero quaternion, ``orientation_covariance[0] = -1``, REP 145);
+    jpeg_quality: 1-100 for JPEG images.
     """
 
     epoch_ns: int
@@ -65,6 +68,8 @@ class LogInputs:
     T_base_cam: np.ndarray
     sensors: SensorData
     origin: LocalFrame
+    imu_orientation: bool = True
+    jpeg_quality: int = 90
 
 
 def _ns(epoch_ns: int, t: float) -> int:
@@ -95,10 +100,10 @@ def _diag36(d) -> list[float]:
     return [float(x) for x in m.ravel()]
 
 
-def encode_image(image: np.ndarray, fmt: str) -> bytes:
-    """JPEG (quality 90) or PNG bytes of a mono8 image."""
+def encode_image(image: np.ndarray, fmt: str, quality: int = 90) -> bytes:
+    """JPEG (``quality`` 1-100) or PNG bytes of a mono8 image."""
     if fmt == "jpeg":
-        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     elif fmt == "png":
         ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 6])
     else:
@@ -137,13 +142,14 @@ def _ros2_message(inp: LogInputs, kind: str, k, ns: int, compressed: str | None)
         img = inp.images[k]
         if compressed:
             return "sensor_msgs/msg/CompressedImage", {"header": hdr, "format": compressed,
-                                                       "data": encode_image(img, compressed)}
+                                                       "data": encode_image(img, compressed,
+                                                                            inp.jpeg_quality)}
         return "sensor_msgs/msg/Image", {"header": hdr, "height": cam.height, "width": cam.width,
                                          "encoding": "mono8", "is_bigendian": 0, "step": cam.width,
                                          "data": img.tobytes()}
     if kind == "info":
         return "sensor_msgs/msg/CameraInfo", camera_info({"stamp": _stamp(ns), "frame_id": FRAME_CAMERA},
-                                                         cam.width, cam.height, cam.K)
+                                                         cam.width, cam.height, cam.K, dist=cam.dist)
     if kind == "fix":
         return "sensor_msgs/msg/NavSatFix", {
             "header": {"stamp": _stamp(ns), "frame_id": FRAME_BASE},
@@ -153,9 +159,12 @@ def _ros2_message(inp: LogInputs, kind: str, k, ns: int, compressed: str | None)
             "position_covariance": _diag9(s.gps_cov), "position_covariance_type": 2,
         }
     if kind == "imu":
+        q, qcov = s.imu_quat[k], _diag9(s.imu_orient_cov)
+        if not inp.imu_orientation:  # REP 145: no orientation estimate
+            q, qcov = np.zeros(4), [-1.0] + [0.0] * 8
         return "sensor_msgs/msg/Imu", {
             "header": {"stamp": _stamp(ns), "frame_id": FRAME_BASE},
-            "orientation": _q(s.imu_quat[k]), "orientation_covariance": _diag9(s.imu_orient_cov),
+            "orientation": _q(q), "orientation_covariance": qcov,
             "angular_velocity": _v(s.imu_gyro[k]), "angular_velocity_covariance": _diag9(s.imu_gyro_cov),
             "linear_acceleration": _v(s.imu_accel[k]),
             "linear_acceleration_covariance": _diag9(s.imu_accel_cov),
@@ -250,7 +259,7 @@ def write_protobuf_log(path, inp: LogInputs, compressed: str | None = None, meta
                 img = inp.images[k]
                 if compressed:
                     msg = CompressedImage(timestamp=ts, frame_id=FRAME_CAMERA, format=compressed,
-                                          data=encode_image(img, compressed))
+                                          data=encode_image(img, compressed, inp.jpeg_quality))
                 else:
                     msg = RawImage(timestamp=ts, frame_id=FRAME_CAMERA, width=cam.width, height=cam.height,
                                    encoding="mono8", step=cam.width, data=img.tobytes())
@@ -259,7 +268,7 @@ def write_protobuf_log(path, inp: LogInputs, compressed: str | None = None, meta
                 K = cam.K
                 P = np.hstack([K, np.zeros((3, 1))])
                 msg = CameraCalibration(timestamp=ts, frame_id=FRAME_CAMERA, width=cam.width,
-                                        height=cam.height, distortion_model="plumb_bob", D=[0.0] * 5,
+                                        height=cam.height, distortion_model="plumb_bob", D=list(cam.dist),
                                         K=[float(x) for x in K.ravel()],
                                         R=[float(x) for x in np.eye(3).ravel()],
                                         P=[float(x) for x in P.ravel()])

@@ -12,20 +12,26 @@ One ray per pixel centre, cast from the camera's optical centre in the map frame
   The first sample found below
   the surface is refined by bisection between it and the last one above
   (sub-millimetre). A ray that climbs faster than ``L`` never hits.
-* **boxes** (yawed) and **vertical cylinders**: analytic slab and quadratic tests.
+* **boxes** (yawed), **vertical cylinders** and **spheres** (tree crowns): analytic
+  slab and quadratic tests.
+* **lens**: each pixel's ray is the one the camera's plumb_bob model images there
+  (:meth:`~uavnav.sim.camera.PinholeCamera.pixel_rays`), so distorted cameras render
+  distorted images.
 
 Shading: Lambertian with a directional sun plus ambient, hard cast shadows (a ray
 towards the sun from each lit point, against terrain and all obstacles), albedo from a world-anchored
 multi-octave value-noise texture evaluated at the 3D hit point (different per
 material; octaves finer than two pixel footprints fade to their mean, so distant
-surfaces do not alias), a little atmospheric haze, a sky gradient where nothing is hit
-(depth = inf). The camera adds Gaussian read noise and quantises to 8 bits.
+surfaces do not alias; the terrain's texture kind from :data:`TEXTURES`), a little
+atmospheric haze, a sky gradient where nothing is hit (depth = inf). The exposure
+scales the radiance and the sensor saturates at 255 DN; the camera adds Gaussian read
+noise and quantises to 8 bits.
 
 Depth is z along the optical axis (metres), not the range along the ray.
 
 The kernels are compiled with numba (single-threaded, cached on disk) and live in
 :mod:`uavnav.sim._render`; :attr:`RenderResult.kind` holds the surface kinds of
-:mod:`uavnav.sim.world` (``SKY``, ``TERRAIN``, ``BOX``, ``CYLINDER``).
+:mod:`uavnav.sim.world` (``SKY``, ``TERRAIN``, ``BOX``, ``CYLINDER``, ``SPHERE``).
 """
 
 from __future__ import annotations
@@ -39,6 +45,22 @@ from uavnav.sim.camera import PinholeCamera
 from uavnav.sim.world import World
 
 DEFAULT_SUN = (-0.45, -0.35, 0.82)  # unit-ish vector towards the sun, map frame (from the SSW-ish, high)
+
+#: Terrain textures: patch wavelength (m), patch base and amplitude (albedo), fine wavelength
+#: (m), fine octaves, fine gain, contrast stretch, block size (m, 0 = none).
+TEXTURES = {
+    "grass": (120.0, 0.18, 0.42, 16.0, 9, 0.72, 2.8, 0.0),   # fields and scrub (the default)
+    "rock": (60.0, 0.30, 0.30, 8.0, 9, 0.80, 3.2, 0.0),      # bare rock, strong fine texture
+    "snow": (200.0, 0.72, 0.12, 16.0, 9, 0.60, 0.45, 0.0),   # bright, little texture
+    "urban": (40.0, 0.15, 0.55, 6.0, 8, 0.65, 1.6, 14.0),    # lots and streets in blocks
+}
+
+
+def sun_vector(elevation_deg: float, azimuth_deg: float) -> tuple[float, float, float]:
+    """Unit vector towards the sun, map frame (x east, y north, z up), from its elevation
+    above the horizon and azimuth clockwise from north, degrees."""
+    e, a = np.radians(elevation_deg), np.radians(azimuth_deg)
+    return (float(np.cos(e) * np.sin(a)), float(np.cos(e) * np.cos(a)), float(np.sin(e)))
 
 
 def tile_bounds(z: np.ndarray, dx: float, dy: float, tile: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +94,7 @@ class RenderResult:
     image : (H, W) uint8 (noisy, quantised) or None; radiance : (H, W) float32 noise-free
     intensity in DN (0-255 scale) or None; depth : (H, W) float32 metres along the optical
     axis (inf for sky); kind : (H, W) uint8, the surface hit (:data:`uavnav.sim.world.SKY` 0,
-    ``TERRAIN`` 1, ``BOX`` 2, ``CYLINDER`` 3).
+    ``TERRAIN`` 1, ``BOX`` 2, ``CYLINDER`` 3, ``SPHERE`` 4).
     """
 
     image: np.ndarray | None
@@ -98,10 +120,17 @@ class Scene:
         Rays longer than this (metres) see sky.
     shadows : bool
         Cast shadows (terrain and obstacles) from the sun: a second ray per lit pixel.
+    texture : str
+        Terrain texture kind, a key of :data:`TEXTURES`.
+    exposure : float
+        Radiance gain before the sensor saturates at 255 DN (1 = nominal).
     """
 
     def __init__(self, world: World, sun=DEFAULT_SUN, ambient: float = 0.35,
-                 haze_range: float = 6000.0, max_range: float = 8000.0, shadows: bool = True):
+                 haze_range: float = 6000.0, max_range: float = 8000.0, shadows: bool = True,
+                 texture: str = "grass", exposure: float = 1.0):
+        if texture not in TEXTURES:
+            raise ValueError(f"texture must be one of {', '.join(TEXTURES)}")
         hf = world.terrain
         self.world = world
         self.z = np.ascontiguousarray(hf.z, dtype=np.float64)
@@ -119,6 +148,12 @@ class Scene:
         c = world.cylinder_array()
         self.boxes = np.ascontiguousarray(np.column_stack([b, np.arange(len(b), dtype=float)]))
         self.cyls = np.ascontiguousarray(np.column_stack([c, 1000.0 + np.arange(len(c), dtype=float)]))
+        sp = world.sphere_array()
+        self.sphs = np.ascontiguousarray(np.column_stack([sp, 2000.0 + np.arange(len(sp), dtype=float)]))
+        self.texture = texture
+        self.tex = np.array(TEXTURES[texture], dtype=np.float64)
+        self.exposure = float(exposure)
+        self._rays: dict = {}
         s = np.asarray(sun, float)
         self.sun = s / np.linalg.norm(s)
         self.ambient = float(ambient)
@@ -128,7 +163,7 @@ class Scene:
 
     def _cull(self, o: np.ndarray, fwd: np.ndarray):
         """Drop obstacles entirely behind the camera (cheap per-frame culling)."""
-        b, c = self.boxes, self.cyls
+        b, c, sp = self.boxes, self.cyls, self.sphs
         if len(b):
             rad = np.hypot(b[:, 2], b[:, 3]) + (b[:, 7] - b[:, 6])
             d = ((b[:, 0] - o[0]) * fwd[0] + (b[:, 1] - o[1]) * fwd[1]
@@ -139,7 +174,16 @@ class Scene:
             d = ((c[:, 0] - o[0]) * fwd[0] + (c[:, 1] - o[1]) * fwd[1]
                  + (0.5 * (c[:, 3] + c[:, 4]) - o[2]) * fwd[2])
             c = c[d > -rad]
-        return np.ascontiguousarray(b), np.ascontiguousarray(c)
+        if len(sp):
+            d = (sp[:, 0] - o[0]) * fwd[0] + (sp[:, 1] - o[1]) * fwd[1] + (sp[:, 2] - o[2]) * fwd[2]
+            sp = sp[d > -sp[:, 3]]
+        return np.ascontiguousarray(b), np.ascontiguousarray(c), np.ascontiguousarray(sp)
+
+    def rays(self, camera: PinholeCamera) -> np.ndarray:
+        """(H, W, 2) normalised ray directions (x/z, y/z) of ``camera``'s pixels (cached)."""
+        if camera not in self._rays:
+            self._rays[camera] = np.ascontiguousarray(camera.pixel_rays()[..., :2])
+        return self._rays[camera]
 
     def render(self, camera: PinholeCamera, T_map_cam: np.ndarray, noise_sigma: float = 2.0,
                rng: np.random.Generator | None = None, shade: bool = True) -> RenderResult:
@@ -165,13 +209,13 @@ class Scene:
         img = np.zeros((h, w), np.float32)
         depth = np.empty((h, w), np.float32)
         kind = np.zeros((h, w), np.uint8)
-        boxes, cyls = self._cull(o, R[:, 2])
+        boxes, cyls, sphs = self._cull(o, R[:, 2])
         xmin, xmax, ymin, ymax = self.bounds
-        render_kernel(R, o, camera.fx, camera.fy, camera.cx, camera.cy, w, h, self.z, self.x0, self.y0,
+        render_kernel(R, o, self.rays(camera), 1.0 / camera.fx, self.z, self.x0, self.y0,
                       self.dx, self.dy, self.lip, self.zmax, xmin, xmax, ymin, ymax,
-                      self.tile_lip, self.tile_max, self.tile, boxes, cyls,
-                      self.boxes, self.cyls, self.sun, self.ambient, self.haze_range, self.max_range,
-                      shade, self.shadows, img, depth, kind)
+                      self.tile_lip, self.tile_max, self.tile, boxes, cyls, sphs,
+                      self.boxes, self.cyls, self.sphs, self.sun, self.ambient, self.exposure, self.tex,
+                      self.haze_range, self.max_range, shade, self.shadows, img, depth, kind)
         if not shade:
             return RenderResult(None, None, depth, kind)
         image = None

@@ -38,14 +38,14 @@ import numpy as np
 
 from uavnav.errors import ConfigError, InputError
 from uavnav.fileio import OutputSet
-from uavnav.geo import LocalFrame, crs_to_lonlat, crs_to_string, lonlat_to_crs
+from uavnav.geo import LocalFrame, as_crs, crs_to_lonlat, crs_to_string, lonlat_to_crs
 from uavnav.io.dem import Heightfield, read_dem, write_dem
 from uavnav.io.route import read_route
 from uavnav.sim.camera import PinholeCamera, base_to_camera
 from uavnav.sim.figure import write_overview
 from uavnav.sim.flight import EnuRotations, FlightTrajectory, SensorNoise, simulate_sensors
 from uavnav.sim.logwriter import LogInputs, write_protobuf_log, write_ros2_log
-from uavnav.sim.render import Scene
+from uavnav.sim.render import DEFAULT_SUN, TEXTURES, Scene, sun_vector
 from uavnav.sim.terrain import crop_heightfield, sample_heightfield
 from uavnav.sim.truth import Truth
 from uavnav.sim.world import World, place_obstacles
@@ -103,8 +103,13 @@ class SimulationConfig:
     hfov, pitch : float
         Horizontal field of view; camera depression below the body's forward axis
         (positive looks down); degrees.
-    buildings, trees, poles : float
-        Obstacles per 100 m of flight line.
+    dist : (5,) float
+        plumb_bob lens distortion k1, k2, p1, p2, k3 of the rendered images (written to
+        the CameraInfo); zeros = ideal pinhole.
+    buildings, trees, poles, crowns : float
+        Obstacles per 100 m of flight line (crowns: tree-like, a ball on a trunk).
+    pole_radius : (float, float)
+        Range of the pole radii, m.
     corridor : float
         Obstacles are placed within this distance of the flight line, m.
     noise : SensorNoise
@@ -113,6 +118,20 @@ class SimulationConfig:
         ``ros2`` (CDR, ros2msg schemas) or ``protobuf`` (Foxglove schemas).
     compressed : str
         ``none`` (raw mono8 images), ``jpeg`` or ``png`` (CompressedImage).
+    jpeg_quality : int
+        JPEG quality (1-100) with ``compressed="jpeg"``.
+    texture : str
+        Terrain texture kind (:data:`uavnav.sim.render.TEXTURES`).
+    exposure, ambient : float
+        Radiance gain (the sensor saturates at 255 DN); ambient fraction of the light.
+    sun_elevation, sun_azimuth : float
+        Sun above the horizon and clockwise from north, degrees (elevation None: the
+        default sun, 55 deg from the south-west).
+    shadows : bool
+        Cast shadows.
+    imu_orientation : bool
+        The IMU reports an orientation (AHRS); False: rates and accelerations only
+        (``orientation_covariance[0] = -1``, REP 145).
 
     Raises
     ------
@@ -142,24 +161,37 @@ class SimulationConfig:
     height: int = 240
     hfov: float = 70.0
     pitch: float = 25.0
+    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     buildings: float = 3.0
     trees: float = 12.0
     poles: float = 2.0
+    crowns: float = 0.0
+    pole_radius: tuple[float, float] = (0.3, 1.2)
     corridor: float = 60.0
     noise: SensorNoise = field(default_factory=SensorNoise)
     encoding: str = "ros2"
     compressed: str = "none"
+    jpeg_quality: int = 90
+    texture: str = "grass"
+    exposure: float = 1.0
+    ambient: float = 0.35
+    sun_elevation: float | None = None
+    sun_azimuth: float = 232.0
+    shadows: bool = True
+    imu_orientation: bool = True
 
     def __post_init__(self):
         # numbers as the types the outputs record (25 and 25.0 give the same files)
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.type == "float":
+            if f.type == "float" or (f.type == "float | None" and v is not None):
                 object.__setattr__(self, f.name, float(v))
             elif f.type == "int" or (f.type == "int | None" and v is not None):
                 object.__setattr__(self, f.name, int(v))
-            elif f.type == "tuple[float, float]":
+            elif f.type.startswith("tuple[float"):
                 object.__setattr__(self, f.name, tuple(float(x) for x in v))
+            elif f.type == "bool":
+                object.__setattr__(self, f.name, bool(v))
         self._check()
 
     def _check(self) -> None:
@@ -167,8 +199,8 @@ class SimulationConfig:
             if not ok:
                 raise ConfigError(name, reason)
 
-        need(bool(self.name) and "/" not in self.name and self.name not in (".", ".."), "name",
-             f"must be a plain file name, got {self.name!r}")
+        need(bool(self.name) and not any(c in self.name for c in "/\\\0") and self.name not in (".", ".."),
+             "name", f"must be a plain file name (written inside the output directory), got {self.name!r}")
         for name in ("start", "goal", "center"):
             need(_lonlat_ok(getattr(self, name)), name, "must be LON,LAT with longitude in [-180, 180] "
                  "and latitude in [-90, 90] degrees")
@@ -178,9 +210,16 @@ class SimulationConfig:
             need(self.cell > 0, "cell", f"must be > 0 m, got {self.cell:g}")
             need(self.size >= 8 * self.cell, "size", f"must be at least 8 cells ({8 * self.cell:g} m)")
             need(self.relief >= 0, "relief", f"must be >= 0 m, got {self.relief:g}")
+            try:
+                crs = as_crs(self.crs)
+            except Exception:  # noqa: BLE001 - rasterio raises its own CRSError family
+                crs = None
+            need(crs is not None, "crs", f"{self.crs!r} is not a CRS")
+            need(not crs.is_geographic, "crs", f"{self.crs} is geographic (degrees); the DEM needs a "
+                 "projected CRS in metres, e.g. the UTM zone of the area (EPSG:326zz north, 327zz south)")
         for name, lo in (("agl", 0.0), ("speed", 0.0), ("rate", 0.0), ("corridor", 0.0)):
             need(getattr(self, name) > lo, name, f"must be > {lo:g}, got {getattr(self, name):g}")
-        for name in ("turn_sigma", "buildings", "trees", "poles"):
+        for name in ("turn_sigma", "buildings", "trees", "poles", "crowns"):
             need(getattr(self, name) >= 0, name, f"must be >= 0, got {getattr(self, name):g}")
         need(self.max_frames is None or self.max_frames >= 1, "max_frames", "must be >= 1")
         need(self.width >= 2 and self.height >= 2, "width" if self.width < 2 else "height",
@@ -189,6 +228,15 @@ class SimulationConfig:
         need(-90.0 <= self.pitch <= 90.0, "pitch", f"must be in [-90, 90] degrees, got {self.pitch:g}")
         need(self.encoding in ENCODINGS, "encoding", f"must be one of {', '.join(ENCODINGS)}")
         need(self.compressed in COMPRESSIONS, "compressed", f"must be one of {', '.join(COMPRESSIONS)}")
+        need(1 <= self.jpeg_quality <= 100, "jpeg_quality", f"must be in [1, 100], got {self.jpeg_quality}")
+        need(self.texture in TEXTURES, "texture", f"must be one of {', '.join(TEXTURES)}")
+        need(self.exposure > 0, "exposure", f"must be > 0, got {self.exposure:g}")
+        need(0 <= self.ambient <= 1, "ambient", f"must be in [0, 1], got {self.ambient:g}")
+        need(self.sun_elevation is None or 0 < self.sun_elevation <= 90, "sun_elevation",
+             "must be in (0, 90] degrees")
+        need(0 < self.pole_radius[0] <= self.pole_radius[1], "pole_radius", "must be 0 < min <= max, m")
+        need(len(self.dist) == 5 and all(map(math.isfinite, self.dist)), "dist",
+             "must be 5 finite numbers k1, k2, p1, p2, k3")
         for name, v in self.noise.as_dict().items():
             need(math.isfinite(v) and v >= 0, "noise", f"{name} must be >= 0, got {v:g}")
         for name in _RATES:
@@ -225,7 +273,7 @@ class SimulationSummary:
             out.append(f"simulated {self.duration:.1f} s, {self.distance:.0f} m at {self.speed:g} m/s, "
                        f"{self.height_above_ground[0]:.0f}-{self.height_above_ground[1]:.0f} m above "
                        f"ground; {n_obs} obstacles ({o.get('building', 0)} buildings, {o.get('tree', 0)} "
-                       f"trees, {o.get('pole', 0)} poles)")
+                       f"trees, {o.get('pole', 0)} poles, {o.get('crown', 0)} crowns)")
             m = self.messages
             out.append(f"rendered {self.frames} frames {self.image_size[0]}x{self.image_size[1]} in "
                        f"{self.render_seconds:.1f} s ({self.frames / max(self.render_seconds, 1e-9):.1f} "
@@ -301,6 +349,7 @@ def _obstacles(config: SimulationConfig, hf: Heightfield, traj: FlightTrajectory
     obstacles = place_obstacles(hf, flown, rng, n_buildings=int(round(config.buildings * per)),
                                 n_trees=int(round(config.trees * per)),
                                 n_poles=int(round(config.poles * per)),
+                                n_crowns=int(round(config.crowns * per)), pole_radius=config.pole_radius,
                                 corridor=config.corridor, agl=config.agl, flight_z=flight_z)
     return obstacles, flown
 
@@ -369,8 +418,11 @@ def simulate(config: SimulationConfig, outdir, png=None,
     m = WORLD_MARGIN
     world = World(crop_heightfield(hf, flown[:, 0].min() - m, flown[:, 0].max() + m,
                                    flown[:, 1].min() - m, flown[:, 1].max() + m), obstacles)
-    scene = Scene(world)
-    camera = PinholeCamera.from_hfov(config.width, config.height, config.hfov)
+    sun = (DEFAULT_SUN if config.sun_elevation is None
+           else sun_vector(config.sun_elevation, config.sun_azimuth))
+    scene = Scene(world, sun=sun, ambient=config.ambient, shadows=config.shadows, texture=config.texture,
+                  exposure=config.exposure)
+    camera = PinholeCamera.from_hfov(config.width, config.height, config.hfov, config.dist)
     T_base_cam = base_to_camera(config.pitch)
 
     # odometry origin: the start point on the ground
@@ -393,7 +445,8 @@ def simulate(config: SimulationConfig, outdir, png=None,
     sens = simulate_sensors(traj, origin, config.noise, rng_sens, enu_rot).until(duration)
 
     inp = LogInputs(epoch_ns=EPOCH_S * 1_000_000_000, camera_t=cam_t, images=images, camera=camera,
-                    T_base_cam=T_base_cam, sensors=sens, origin=origin)
+                    T_base_cam=T_base_cam, sensors=sens, origin=origin,
+                    imu_orientation=config.imu_orientation, jpeg_quality=config.jpeg_quality)
     noise = config.noise.as_dict()
     meta = {"seed": config.seed, "crs": crs_to_string(hf.crs), "geoid_offset_m": config.geoid_offset,
             "agl_m": config.agl, "speed_mps": config.speed, "noise": json.dumps(noise, sort_keys=True),
@@ -409,7 +462,9 @@ def simulate(config: SimulationConfig, outdir, png=None,
                          "speed": config.speed, "camera_rate": config.rate, "pitch_deg": config.pitch},
                   scene_params={"ambient": scene.ambient, "haze_range": scene.haze_range,
                                 "max_range": scene.max_range, "shadows": scene.shadows,
-                                "sun": tuple(scene.sun)},
+                                "sun": tuple(scene.sun), "texture": scene.texture,
+                                "exposure": scene.exposure},
+                  dist=camera.dist,
                   T_enu_cam=T_enu_cam,
                   extra={"odom_t": EPOCH_S + sens.odom_t, "odom_true": enu_true(sens.odom_t),
                          "gps_t": EPOCH_S + sens.gps_t, "gps_true": enu_true(sens.gps_t),
@@ -427,7 +482,7 @@ def simulate(config: SimulationConfig, outdir, png=None,
             write_overview(png, truth, images, line)
     hag = traj.height_above_ground(cam_t)
     files = tuple(Path(p) for p in (dem_out, log_path, truth_path, png) if p is not None)
-    kinds = {k: sum(o.kind == k for o in obstacles) for k in ("building", "tree", "pole")}
+    kinds = {k: sum(o.kind == k for o in obstacles) for k in ("building", "tree", "pole", "crown")}
     return SimulationSummary(
         files, terrain, duration=duration, distance=traj.speed * duration, speed=config.speed,
         height_above_ground=(float(hag.min()), float(hag.max())), obstacles=kinds, frames=n_frames,

@@ -8,6 +8,7 @@ key                 shape / dtype           meaning
 ==================  =====================  ============================================
 stamps              (N,) f8                image times, s since the log epoch (= header.stamp)
 K                   (3, 3) f8              intrinsics, pixels; ``width``, ``height`` ints
+dist                (5,) f8                plumb_bob k1, k2, p1, p2, k3 of the rendered images
 T_map_cam           (N, 4, 4) f8           camera optical frame -> map (x, y CRS m, z m AMSL)
 T_map_base          (N, 4, 4) f8           base_link (FLU) -> map
 T_base_cam          (4, 4) f8              extrinsic (the /tf_static transform)
@@ -20,13 +21,15 @@ terrain_geo         (4,) f8                west, north, dx, dy of the terrain gr
 terrain_valid       (ny, nx) bool          False where the DEM had nodata
 obstacles           structured              type, kind, cx, cy, hx, hy, yaw, r, z_base, z_top
 scene               (4,) f8 + sun (3,)      ambient, haze_range, max_range, shadows (0/1); sun direction
+texture, exposure   str, f8                terrain texture kind, radiance gain
 noise               str (JSON)              every sensor noise figure used
 odom_t, odom_true   (k,), (k, 3)            odometry stamps and the true base position in ENU
 gps_t, gps_true     (n,), (n, 3)            GPS stamps and true base position in ENU
 ==================  =====================  ============================================
 
 True depth is not stored: :meth:`Truth.depth` re-renders it from the world (exactly
-what the simulator rendered).
+what the simulator rendered, through the distorted lens), or for another camera model
+(e.g. the undistorted images' pinhole).
 """
 
 from __future__ import annotations
@@ -65,9 +68,10 @@ class Truth:
 
     def __init__(self, *, stamps, K, width, height, T_map_cam, T_map_base, T_base_cam, crs,
                  origin: LocalFrame, world: World, noise: dict, scene_params: dict | None = None,
-                 T_enu_cam=None, extra: dict | None = None):
+                 T_enu_cam=None, extra: dict | None = None, dist=(0.0,) * 5):
         self.stamps = np.asarray(stamps, float)
         self.K = np.asarray(K, float)
+        self.dist = tuple(float(x) for x in dist)
         self.width = int(width)
         self.height = int(height)
         self.T_map_cam = np.asarray(T_map_cam, float)
@@ -88,7 +92,7 @@ class Truth:
     @property
     def camera(self) -> PinholeCamera:
         K = self.K
-        return PinholeCamera(self.width, self.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        return PinholeCamera(self.width, self.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2], self.dist)
 
     @property
     def obstacles(self) -> list:
@@ -98,13 +102,17 @@ class Truth:
     def scene(self) -> Scene:
         return Scene(self.world, **self.scene_params)
 
-    def depth(self, i: int) -> np.ndarray:
-        """True depth of image ``i``: (H, W) float32, metres along the optical axis, inf = sky."""
-        return self.scene.depth(self.camera, self.T_map_cam[i])
+    def depth(self, i: int, camera: PinholeCamera | None = None) -> np.ndarray:
+        """True depth of image ``i``: (H, W) float32, metres along the optical axis, inf = sky.
 
-    def depth_at(self, T_map_cam: np.ndarray) -> np.ndarray:
+        ``camera`` renders it for another camera model at the same pose (default: the
+        simulated camera, lens distortion included).
+        """
+        return self.scene.depth(camera or self.camera, self.T_map_cam[i])
+
+    def depth_at(self, T_map_cam: np.ndarray, camera: PinholeCamera | None = None) -> np.ndarray:
         """True depth for any camera pose (4x4 camera -> map)."""
-        return self.scene.depth(self.camera, T_map_cam)
+        return self.scene.depth(camera or self.camera, T_map_cam)
 
     def occupancy(self, spec: GridSpec, supersample: int = 4) -> tuple[np.ndarray, np.ndarray]:
         """(terrain_frac, obstacle_frac), each (nz, ny, nx) float32 in [0, 1]; see World.occupancy."""
@@ -119,7 +127,7 @@ class Truth:
         hf = self.world.terrain
         sp = self.scene_params
         out = {
-            "stamps": self.stamps, "K": self.K, "width": np.int64(self.width),
+            "stamps": self.stamps, "K": self.K, "dist": np.array(self.dist), "width": np.int64(self.width),
             "height": np.int64(self.height), "T_map_cam": self.T_map_cam,
             "T_map_base": self.T_map_base, "T_base_cam": self.T_base_cam,
             "crs": np.str_(self.crs),
@@ -133,6 +141,8 @@ class Truth:
                                sp.get("max_range", 8000.0), float(sp.get("shadows", False))]),
             "sun": np.asarray(sp.get("sun", (-0.45, -0.35, 0.82)), float),
             "noise": np.str_(json.dumps(self.noise, sort_keys=True)),
+            "texture": np.str_(sp.get("texture", "grass")),
+            "exposure": np.float64(sp.get("exposure", 1.0)),
         }
         if self.T_enu_cam is not None:
             out["T_enu_cam"] = self.T_enu_cam
@@ -164,14 +174,17 @@ class Truth:
                 scene_params = {"ambient": float(sc[0]), "haze_range": float(sc[1]),
                                 "max_range": float(sc[2]), "shadows": bool(sc[3]),
                                 "sun": tuple(float(v) for v in d["sun"])}
+                if "texture" in d.files:
+                    scene_params.update(texture=str(d["texture"]), exposure=float(d["exposure"]))
                 known = {"stamps", "K", "width", "height", "T_map_cam", "T_map_base", "T_base_cam",
                          "crs", "origin", "geoid_offset", "terrain_z", "terrain_geo", "terrain_valid",
-                         "obstacles", "scene", "sun", "noise", "T_enu_cam"}
+                         "obstacles", "scene", "sun", "noise", "T_enu_cam", "dist", "texture", "exposure"}
                 extra = {k: d[k] for k in d.files if k not in known}
                 return cls(stamps=d["stamps"], K=d["K"], width=int(d["width"]), height=int(d["height"]),
                            T_map_cam=d["T_map_cam"], T_map_base=d["T_map_base"],
                            T_base_cam=d["T_base_cam"], crs=str(d["crs"]), origin=origin, world=world,
                            noise=json.loads(str(d["noise"])), scene_params=scene_params,
-                           T_enu_cam=d["T_enu_cam"] if "T_enu_cam" in d.files else None, extra=extra)
+                           T_enu_cam=d["T_enu_cam"] if "T_enu_cam" in d.files else None, extra=extra,
+                           dist=tuple(d["dist"]) if "dist" in d.files else (0.0,) * 5)
             except KeyError as exc:
                 raise InputError(f"{path} is not a uavnav truth file (missing {exc})") from exc

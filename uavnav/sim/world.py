@@ -7,6 +7,8 @@ Obstacles (map frame: x, y metres in the DEM's CRS, z metres AMSL):
   ``(cx, cy)``, solid between ``z_base`` and ``z_top``.
 * :class:`Cylinder` — a tree trunk/crown, a pole or a tower: vertical circular
   cylinder of radius ``r`` between ``z_base`` and ``z_top``.
+* :class:`Sphere` — the crown of a tree-like obstacle (on a thin trunk cylinder):
+  a ball of radius ``r`` centred at ``(cx, cy, cz)``.
 
 ``z_base`` is set a little below the lowest terrain under the footprint, so no
 obstacle floats; the obstacle's height above ground is ``z_top`` minus the terrain.
@@ -24,13 +26,14 @@ import numpy as np
 from uavnav.grid import GridSpec
 from uavnav.io.dem import Heightfield
 
-MATERIALS = {"building": 0, "tree": 1, "pole": 2}
+MATERIALS = {"building": 0, "tree": 1, "pole": 2, "trunk": 1, "crown": 1}
 
 # Surface kinds of a ray's hit (the renderer's ``kind`` image).
 SKY = 0
 TERRAIN = 1
 BOX = 2
 CYLINDER = 3
+SPHERE = 4
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,36 @@ class Cylinder:
         return float(self.r)
 
 
-Obstacle = Box | Cylinder
+@dataclass(frozen=True)
+class Sphere:
+    """Ball (a tree's crown); see module docstring. Metres."""
+
+    cx: float
+    cy: float
+    cz: float
+    r: float
+    kind: str = "crown"
+
+    @property
+    def z_base(self) -> float:
+        return self.cz - self.r
+
+    @property
+    def z_top(self) -> float:
+        return self.cz + self.r
+
+    def contains_xy(self, x, y) -> np.ndarray:
+        return (np.asarray(x) - self.cx) ** 2 + (np.asarray(y) - self.cy) ** 2 <= self.r**2
+
+    def disc_radius2(self, z) -> np.ndarray:
+        """Squared radius (m^2) of the horizontal section at height ``z`` (<= 0: none)."""
+        return self.r**2 - (np.asarray(z, float) - self.cz) ** 2
+
+    def footprint_radius(self) -> float:
+        return float(self.r)
+
+
+Obstacle = Box | Cylinder | Sphere
 
 
 @dataclass
@@ -94,6 +126,14 @@ class World:
     def cylinders(self) -> list[Cylinder]:
         return [o for o in self.obstacles if isinstance(o, Cylinder)]
 
+    def spheres(self) -> list[Sphere]:
+        return [o for o in self.obstacles if isinstance(o, Sphere)]
+
+    def sphere_array(self) -> np.ndarray:
+        """(ns, 5) float64: cx, cy, cz, r, material."""
+        rows = [[c.cx, c.cy, c.cz, c.r, MATERIALS[c.kind]] for c in self.spheres()]
+        return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
     def box_array(self) -> np.ndarray:
         """(nb, 9) float64: cx, cy, hx, hy, cos yaw, sin yaw, z_base, z_top, material."""
         rows = [[b.cx, b.cy, b.hx, b.hy, np.cos(b.yaw), np.sin(b.yaw), b.z_base, b.z_top,
@@ -112,7 +152,9 @@ class World:
         rec = np.zeros(len(self.obstacles), dtype=dt)
         for i, o in enumerate(self.obstacles):
             d = asdict(o)
-            rec[i]["type"] = "box" if isinstance(o, Box) else "cylinder"
+            if isinstance(o, Sphere):  # centre height kept as the z range
+                d = {"kind": o.kind, "cx": o.cx, "cy": o.cy, "r": o.r, "z_base": o.z_base, "z_top": o.z_top}
+            rec[i]["type"] = {Box: "box", Cylinder: "cylinder", Sphere: "sphere"}[type(o)]
             for k, v in d.items():
                 rec[i][k] = v
         return rec
@@ -121,7 +163,10 @@ class World:
     def obstacles_from_records(rec: np.ndarray) -> list:
         out = []
         for r in rec:
-            if str(r["type"]) == "box":
+            if str(r["type"]) == "sphere":
+                out.append(Sphere(float(r["cx"]), float(r["cy"]), 0.5 * float(r["z_base"] + r["z_top"]),
+                                  float(r["r"]), str(r["kind"])))
+            elif str(r["type"]) == "box":
                 out.append(Box(float(r["cx"]), float(r["cy"]), float(r["hx"]), float(r["hy"]),
                                float(r["yaw"]), float(r["z_base"]), float(r["z_top"]), str(r["kind"])))
             else:
@@ -169,6 +214,15 @@ class World:
             if j0 >= j1 or i0 >= i1 or k0 >= k1:
                 continue
             sx, sy = xs[j0 * s:j1 * s], ys[i0 * s:i1 * s]
+            if isinstance(o, Sphere):  # not a prism: s sub-layers per cell in z
+                d2 = (sx[None, :] - o.cx) ** 2 + (sy[:, None] - o.cy) ** 2
+                for k in range(k0, k1):
+                    zs = zlo[k] + off * spec.cell
+                    inside = (d2[None] <= o.disc_radius2(zs)[:, None, None]).mean(axis=0)
+                    frac = inside.reshape(i1 - i0, s, j1 - j0, s).mean(axis=(1, 3)).astype(np.float32)
+                    blk = obst[k, i0:i1, j0:j1]
+                    np.maximum(blk, frac, out=blk)
+                continue
             inside = o.contains_xy(sx[None, :], sy[:, None]).astype(np.float32)  # (ni*s, nj*s)
             for k in range(k0, k1):
                 zf = (min(o.z_top, zlo[k] + spec.cell) - max(o.z_base, zlo[k])) / spec.cell
@@ -192,6 +246,7 @@ def _ground_range(hf: Heightfield, ob_xy, rad: float) -> tuple[float, float]:
 
 def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generator,
                     n_buildings: int = 6, n_trees: int = 40, n_poles: int = 6,
+                    n_crowns: int = 0, pole_radius: tuple[float, float] = (0.3, 1.2),
                     corridor: float = 60.0, on_line_fraction: float = 0.35,
                     keep_clear: float = 30.0, agl: float | None = None,
                     flight_z=None, vertical_clearance: float = 5.0,
@@ -206,8 +261,11 @@ def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generat
         The flight line in map metres (dense polyline).
     rng : numpy Generator
         Random source (deterministic placement for a seeded generator).
-    n_buildings, n_trees, n_poles : int
-        How many of each.
+    n_buildings, n_trees, n_poles, n_crowns : int
+        How many of each (a crown: a ball of radius 1.5-5 m on a trunk of radius
+        0.15-0.4 m, 2-6 m tall).
+    pole_radius : (float, float)
+        Range of the pole radii, m.
     corridor : float
         Half width (m) of the band around the line where obstacles are placed.
     on_line_fraction : float
@@ -255,7 +313,8 @@ def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generat
                 return q, t
         return None, None
 
-    kinds = (["building"] * n_buildings + ["pole"] * n_poles + ["tree"] * n_trees)
+    kinds = (["building"] * n_buildings + ["pole"] * n_poles + ["tree"] * n_trees
+             + ["crown"] * n_crowns)
     for kind in kinds:
         on_line = rng.uniform() < on_line_fraction
         if kind == "building":
@@ -263,8 +322,10 @@ def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generat
             rad = float(np.hypot(hx, hy))
         elif kind == "tree":
             rad = rng.uniform(1.5, 4.0)
+        elif kind == "crown":
+            rad = rng.uniform(1.5, 5.0)
         else:
-            rad = rng.uniform(0.3, 1.2)
+            rad = rng.uniform(*pole_radius)
         q, t = spot(rad, on_line)
         if q is None:
             continue
@@ -284,6 +345,15 @@ def place_obstacles(hf: Heightfield, path_xy: np.ndarray, rng: np.random.Generat
         elif kind == "tree":
             height = min(rng.uniform(8.0, 30.0), cap)
             obstacles.append(Cylinder(float(q[0]), float(q[1]), float(rad), lo - 1.0, hi + height, "tree"))
+        elif kind == "crown":
+            trunk = rng.uniform(2.0, 6.0)
+            if trunk + 2 * rad > cap:  # a smaller tree under the flight
+                rad = (cap - trunk) / 2
+                if rad < 1.0:
+                    continue
+            obstacles.append(Cylinder(float(q[0]), float(q[1]), float(rng.uniform(0.15, 0.4)), lo - 1.0,
+                                      hi + trunk + 0.5 * rad, "trunk"))
+            obstacles.append(Sphere(float(q[0]), float(q[1]), hi + trunk + rad, float(rad), "crown"))
         else:
             height = rng.uniform(15.0, 45.0) if agl is None else rng.uniform(0.7, 1.6) * agl
             height = min(height, cap)
