@@ -100,6 +100,10 @@ def noisy_depth(
 GEOID_SOURCE = "truth"
 
 
+#: extra uavnav.vision.terrainnav.TerrainNavigator parameters (benchmarks/bench_suite.py --terrain-param)
+TERRAIN_PARAMS: dict = {}
+
+
 def vision_geoid(truth: Truth) -> float | None:
     return truth.geoid_offset if GEOID_SOURCE == "truth" else None
 
@@ -124,7 +128,8 @@ class EstimatedDepth:
                                     odom_smoothing=odom_smoothing, heading_window=heading_window)
         # the DEM the flight was simulated on (what --dem gives build-riskmap)
         sigma0 = terrain_initial_sigma(self.setup.geoid_source)
-        nav = TerrainNavigator(truth.world.terrain, initial_sigma=sigma0) if terrain_nav else None
+        nav = (TerrainNavigator(truth.world.terrain, initial_sigma=sigma0, **TERRAIN_PARAMS)
+               if terrain_nav else None)
         self.pipeline = DepthPipeline(self._log, self.setup, terrain=nav, **(depth_params or {}))
         self._frames = self.pipeline.frames(max_frames=n)
 
@@ -358,7 +363,12 @@ def run_flight(log_path: Path, args, on_frame=None) -> dict:
         d_true = truth.depth(i, cam) if cache is None else np.asarray(cache[i])
         if est is not None:
             te = time.perf_counter()
-            df = est.next()
+            try:
+                df = est.next()
+            except StopIteration:  # the log's last images outside its odometry span: scored up to here
+                n = i
+                T_use, T_true = T_use[:n], T_true[:n]
+                break
             t_est += time.perf_counter() - te
             if on_frame is not None:
                 on_frame(i, df, d_true)

@@ -105,7 +105,8 @@ class DepthScore:
                 "cov": self.n_conf / max(self.n_pix, 1), "cal": self.n_cal / max(self.n_fin, 1)}
 
 
-def score_world(name: str, wdir: str, fresh: bool, params: dict) -> dict:
+def score_world(name: str, wdir: str, fresh: bool, params: dict, terrain_params: dict,
+                frames: int | None) -> dict:
     """One world: simulate (cached), then the scoring run. Executed in a worker process."""
     import bench_riskmap
     import numba
@@ -117,10 +118,13 @@ def score_world(name: str, wdir: str, fresh: bool, params: dict) -> dict:
     wdir = Path(wdir)
     t_sim = make_world(sc, wdir, fresh)
     bench_riskmap.GEOID_SOURCE = "egm96"  # no --geoid-offset: build-riskmap's default
+    bench_riskmap.TERRAIN_PARAMS = dict(terrain_params)
     argv = [str(wdir / "flight.mcap"), "--route", str(wdir / "route.geojson"), "--no-octomap", "--no-mean",
             "--cache", str(wdir / "cache"), "--threads", "1"]
     for k, v in params.items():
         argv += ["--depth-param", f"{k}={v}"]
+    if frames:
+        argv += ["--frames", str(frames)]
     args = bench_riskmap.parser().parse_args(argv)
     args.depth_param = dict(args.depth_param or [])
     ds = DepthScore()
@@ -208,15 +212,25 @@ def main(argv=None) -> int:
     ap.add_argument("--dir", type=Path,
                     default=Path(os.environ.get("UAVNAV_SUITE_DIR", "/work/scratch/suite")))
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--only", default=None, help="comma-separated scenario numbers or names")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated scenario numbers or names, or fit / check (a half)")
     ap.add_argument("--fresh", action="store_true", help="re-simulate the worlds")
     ap.add_argument("--depth-param", action="append", default=[], metavar="KEY=VALUE",
                     help="a uavnav.vision.depth_filter.DEFAULTS override (repeatable)")
+    ap.add_argument("--terrain-param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a uavnav.vision.terrainnav.TerrainNavigator parameter (repeatable)")
+    ap.add_argument("--frames", type=int, default=None, help="score only the first N frames of each world")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
     args = ap.parse_args(argv)
+    import ast
+
     params = dict(kv.split("=", 1) for kv in args.depth_param)
+    terrain_params = {k: ast.literal_eval(v)
+                      for k, v in (kv.split("=", 1) for kv in args.terrain_param)}
     names = [s.name for s in SUITE]
-    if args.only:
+    if args.only in ("fit", "check"):
+        names = [s.name for s in SUITE if s.half == args.only]
+    elif args.only:
         from uavnav.sim.suite import scenario
 
         names = [scenario(x).name for x in args.only.split(",")]
@@ -226,7 +240,9 @@ def main(argv=None) -> int:
         if s.name in names:
             print("  " + s.describe())
     with ProcessPoolExecutor(max_workers=max(args.jobs, 1)) as pool:
-        futs = [pool.submit(score_world, n, str(args.dir / n), args.fresh, params) for n in names]
+        futs = [pool.submit(score_world, n, str(args.dir / n), args.fresh, params, terrain_params,
+                            args.frames)
+                for n in names]
         rows = [f.result() for f in futs]
     print()
     print(HEADER)

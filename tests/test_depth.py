@@ -291,7 +291,7 @@ def test_reference_lag_doubles_the_baseline_of_each_measurement():
     meas = {}
     for lag in (1, 2):
         est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1,
-                             reference_lag=lag)
+                             reference_lag=lag, reference_parallax=0.0)
         for img, T in zip(imgs, poses, strict=True):
             est.update(img, T)
         meas[lag] = est.last_measurement  # frame 2's measurement before fusion: (rho, var)
@@ -301,6 +301,30 @@ def test_reference_lag_doubles_the_baseline_of_each_measurement():
         assert abs(np.median(meas[lag][0][ok]) * Z0 - 1) < 0.01
     ratio = np.median(meas[2][1][ok]) / np.median(meas[1][1][ok])
     assert 0.15 < ratio < 0.4
+
+
+def test_reference_parallax_reaches_back_as_far_as_the_parallax_needs():
+    """A slow (or fast-framing) camera: 0.3 m per frame at 40 m with f = 220 px is 1.65 px of
+    parallax; a 6 px target needs 1.09 m, i.e. the frame 4 back (1/16 of the lag-1 variance),
+    unless max_reference_lag caps it (2 back: 1/4)."""
+    Z0 = 40.0
+    imgs, poses, K = _plane_images(Z0, (0.3, 0.0, 0.0), n=7, noise=2.0)
+    meas = {}
+    for name, extra in (("lag1", dict(reference_lag=1, reference_parallax=0.0)),
+                        ("auto", dict(reference_parallax=6.0)),
+                        ("cap2", dict(reference_parallax=6.0, max_reference_lag=2))):
+        est = DepthEstimator(K, imgs[0].shape[1], imgs[0].shape[0], motion_sigma=(0.0, 0.0), min_inliers=1,
+                             **extra)
+        for img, T in zip(imgs, poses, strict=True):
+            est.update(img, T)
+        meas[name] = est.last_measurement
+    ok = np.isfinite(meas["lag1"][0]) & np.isfinite(meas["auto"][0]) & np.isfinite(meas["cap2"][0])
+    assert ok.mean() > 0.5
+    for m in meas.values():
+        assert abs(np.median(m[0][ok]) * Z0 - 1) < 0.01
+    v1 = np.median(meas["lag1"][1][ok])
+    assert 1 / 16 * 0.6 < np.median(meas["auto"][1][ok]) / v1 < 1 / 16 * 1.6
+    assert 1 / 4 * 0.6 < np.median(meas["cap2"][1][ok]) / v1 < 1 / 4 * 1.6
 
 
 def test_compiled_predict_matches_its_numpy_twin():

@@ -442,7 +442,10 @@ def simulate(config: SimulationConfig, outdir, png=None,
     t_r = time.perf_counter()
     images = _render(scene, camera, T_map_cam, config.noise.image_noise, rng_img, progress)
     t_render = time.perf_counter() - t_r
-    sens = simulate_sensors(traj, origin, config.noise, rng_sens, enu_rot).until(duration)
+    sens = simulate_sensors(traj, origin, config.noise, rng_sens, enu_rot)
+    # up to the first odometry message at or after the last image, so every image has a pose
+    later = sens.odom_t[sens.odom_t >= duration - 1e-9]
+    sens = sens.until(float(later[0]) if later.size else duration)
 
     inp = LogInputs(epoch_ns=EPOCH_S * 1_000_000_000, camera_t=cam_t, images=images, camera=camera,
                     T_base_cam=T_base_cam, sensors=sens, origin=origin,

@@ -122,7 +122,15 @@ DEFAULTS = dict(
                            # 30-40 m 23 -> 13 % (samples); shifts 2-6 px tried, 3-4 best
     reference_lag=2,       # measure against the image this many frames back (the filter
                            # still predicts frame to frame): twice the parallax for far
-                           # pixels, at no extra cost (1: consecutive frames)
+                           # pixels, at no extra cost (1: consecutive frames). With
+                           # reference_parallax, only until the filter has a depth map
+    reference_parallax=10.0,  # px: afterwards the reference is the most recent past frame
+                           # whose baseline B gives f B / Z_med >= this parallax (Z_med the
+                           # state's median depth, f the focal length in px), at most
+                           # max_reference_lag frames back: the parallax a measurement sees
+                           # no longer depends on the frame rate, speed, height or resolution
+                           # (0 = always reference_lag). 10 px = the sample flight's lag 2
+    max_reference_lag=10,  # frames kept for the reference (memory: one pyramid each)
 )
 
 
@@ -360,7 +368,7 @@ class DepthEstimator:
         self.predictor = Predictor(self.K, (self.height, self.width), pq["process_var"], pq["process_noise"],
                                    pq["hole_sigma"])
         self._prev = None          # (pyramid, gradients, T_world_cam)
-        self._hist: list = []      # the last reference_lag + 1 of those, oldest first
+        self._hist: list = []      # the last max_reference_lag + 1 of those, oldest first
         self._state = None         # (rho, p, a, b) on the previous image's grid
         self._cache: dict = {}
         self.timings: dict[str, float] = {}
@@ -414,10 +422,11 @@ class DepthEstimator:
             return self._empty()
         _pyr_p, _grad_p, T_wp = self._prev
         self._hist.append((pyr1, grad1, T_wc))
-        lag = max(1, int(p["reference_lag"]))
-        self._hist = self._hist[-(lag + 1):]
-        pyr0, grad0, T_w0 = self._hist[0]
-        lag_used = len(self._hist) - 1
+        keep = max(1, int(p["reference_lag"]),
+                   int(p["max_reference_lag"]) if p["reference_parallax"] > 0 else 0)
+        self._hist = self._hist[-(keep + 1):]
+        lag_used = self._reference_lag(T_wc)
+        pyr0, grad0, T_w0 = self._hist[-1 - lag_used]
         T_p = np.linalg.inv(T_wc) @ T_wp  # previous frame -> current: the predict's motion
         T_10 = np.linalg.inv(T_wc) @ T_w0  # reference frame -> current: the measurement's
         R, T = T_10[:3, :3], T_10[:3, 3]
@@ -449,6 +458,25 @@ class DepthEstimator:
         self._state, fused = fuse(prior, m.rho, var_m, meas_ok, p["rho_max"], p["gate"])
         self._add_time("update", time.perf_counter() - t3)
         return self._result(int(meas_ok.sum()), fused)
+
+    def _reference_lag(self, T_wc: np.ndarray) -> int:
+        """Frames back to the reference image (see ``reference_parallax`` in :data:`DEFAULTS`)."""
+        p = self.params
+        n = len(self._hist) - 1
+        lag = min(max(1, int(p["reference_lag"])), n)
+        if p["reference_parallax"] <= 0 or self._state is None:
+            return lag
+        rho = self._state[0][::8, ::8]
+        rho = rho[np.isfinite(rho) & (rho > 0)]
+        if rho.size < 16:
+            return lag
+        f = float(np.sqrt(self.K[0, 0] * self.K[1, 1]))
+        need = float(p["reference_parallax"]) / (f * float(np.median(rho)))  # baseline, m
+        c = T_wc[:3, 3]
+        for k in range(1, n + 1):
+            if np.linalg.norm(self._hist[-1 - k][2][:3, 3] - c) >= need:
+                return k
+        return n
 
     def _result(self, measured: int, fused: int) -> DepthResult:
         if self._state is None:

@@ -73,8 +73,11 @@ class TerrainNavigator:
     ----------
     heights : Heightfield
         The DEM in the map frame's CRS (heights m AMSL, bilinear between samples).
-    stride : int
-        Pixel sub-sampling of the depth map (both axes).
+    stride : int or None
+        Pixel sub-sampling of the depth map (both axes). None: scaled with the image,
+        ``round(4 sqrt(W H / (320 x 240)))``, so every resolution gives about 4800 samples
+        (the 320 x 240 value of 4 px, at which ``min_points`` and ``inflation`` were set)
+        and the normals' baseline covers the same angle.
     walk : float
         Random-walk rate of the offset (m/√s): the odometry's drift velocity.
     use_odometry_cov : bool
@@ -109,16 +112,17 @@ class TerrainNavigator:
         registered (0: all).
     """
 
-    def __init__(self, heights: Heightfield, *, stride: int = 4, walk: float = 0.05,
+    def __init__(self, heights: Heightfield, *, stride: int | None = None, walk: float = 0.05,
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
                  max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 200,
                  initial_sigma: float | tuple[float, float, float] = 0.1,
                  scale_sigma: float = 0.0, warmup: float = 1.0,
                  use_odometry_cov: bool = False, max_tilt: float = 30.0):
-        if stride < 1 or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
+        if (stride is not None and stride < 1) or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
             raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
         self.heights = heights
-        self.stride = int(stride)
+        self._stride = None if stride is None else int(stride)
+        self.stride = 4 if stride is None else int(stride)  # set per image size in _grid
         self.walk = float(walk)
         self.inflation = float(inflation)
         self.dem_sigma = float(dem_sigma)
@@ -141,6 +145,8 @@ class TerrainNavigator:
         key = (shape, tuple(np.asarray(K, float).ravel()))
         if self._rays is None or self._rays[0] != key:
             h, w = shape
+            if self._stride is None:
+                self.stride = max(1, int(round(4.0 * np.sqrt(h * w / (320.0 * 240.0)))))
             s = self.stride
             v, u = np.mgrid[s // 2:h:s, s // 2:w:s]
             Ki = np.linalg.inv(np.asarray(K, float))
