@@ -112,6 +112,9 @@ class SimulationConfig:
         Range of the pole radii, m.
     corridor : float
         Obstacles are placed within this distance of the flight line, m.
+    obstacles_ahead : float
+        Obstacles are also placed this far (m) along the line beyond the last frame's
+        position (a short flight's forward camera sees them).
     noise : SensorNoise
         Sensor noise figures (1 sigma).
     encoding : str
@@ -168,6 +171,7 @@ class SimulationConfig:
     crowns: float = 0.0
     pole_radius: tuple[float, float] = (0.3, 1.2)
     corridor: float = 60.0
+    obstacles_ahead: float = 0.0
     noise: SensorNoise = field(default_factory=SensorNoise)
     encoding: str = "ros2"
     compressed: str = "none"
@@ -217,6 +221,7 @@ class SimulationConfig:
             need(crs is not None, "crs", f"{self.crs!r} is not a CRS")
             need(not crs.is_geographic, "crs", f"{self.crs} is geographic (degrees); the DEM needs a "
                  "projected CRS in metres, e.g. the UTM zone of the area (EPSG:326zz north, 327zz south)")
+        need(self.obstacles_ahead >= 0, "obstacles_ahead", "must be >= 0 m")
         for name, lo in (("agl", 0.0), ("speed", 0.0), ("rate", 0.0), ("corridor", 0.0)):
             need(getattr(self, name) > lo, name, f"must be > {lo:g}, got {getattr(self, name):g}")
         for name in ("turn_sigma", "buildings", "trees", "poles", "crowns"):
@@ -338,10 +343,12 @@ def flight_line(config: SimulationConfig, hf: Heightfield) -> np.ndarray:
 
 def _obstacles(config: SimulationConfig, hf: Heightfield, traj: FlightTrajectory, duration: float,
                rng: np.random.Generator) -> tuple[list, np.ndarray]:
-    """Obstacles along the flown part of the line, and that part (K, 2) map metres."""
-    flown = traj.position(np.linspace(0, duration, max(int(duration * config.speed / 2), 2)))[:, :2]
-    per = traj.speed * duration / 100.0
-    track = traj.position(np.linspace(0, duration, len(flown)))
+    """Obstacles along the flown part of the line (and ``obstacles_ahead`` metres beyond it,
+    what the forward camera sees at the end), and that part (K, 2) map metres."""
+    span = min(traj.duration, duration + config.obstacles_ahead / config.speed)
+    flown = traj.position(np.linspace(0, span, max(int(span * config.speed / 2), 2)))[:, :2]
+    per = traj.speed * span / 100.0
+    track = traj.position(np.linspace(0, span, len(flown)))
 
     def flight_z(x, y):
         return float(track[np.argmin(np.hypot(track[:, 0] - x, track[:, 1] - y)), 2])

@@ -22,7 +22,9 @@ every kind occurs at least twice:
   frame at the geodetic origin (REP 105; always, :mod:`uavnav.sim.flight`).
 
 The number of frames is set per world so that each renders about :data:`PIXEL_BUDGET`
-pixels (a suite run stays within its time budget whatever the resolution).
+pixels (a suite run stays within its time budget whatever the resolution); obstacles are
+placed along the flown line and as far beyond it as the camera sees at the end (a flight of
+a few seconds at 30 Hz still has obstacles in view).
 The suite is split in two halves: constants are fitted on :data:`FIT` and reported on
 :data:`CHECK` (each half holds every texture).
 """
@@ -39,7 +41,7 @@ from uavnav.geoid import geoid_undulation
 from uavnav.sim.scenario import SimulationConfig
 
 SUITE_SEED = 20240514
-PIXEL_BUDGET = 24e6  # rendered pixels per world (frames = budget / (W H), 30 ... 240)
+PIXEL_BUDGET = 24e6  # rendered pixels per world (frames = budget / (W H), 40 ... 240)
 
 # (name, lon, lat) of the sites: hills, mountains, plains and towns on five continents
 SITES = (
@@ -106,8 +108,11 @@ def _scenario(index: int) -> Scenario:
     n_egm = float(geoid_undulation(lon, lat))
     n_local = float(np.round(n_egm + rng.uniform(-1.0, 1.0), 2))
     mix = (index // 3) % 4  # obstacle mix: each kind present in most worlds, emphasis rotating
-    frames = int(np.clip(PIXEL_BUDGET / (width * height), 30, 240))
-    length = speed * frames / rate + 60.0  # the line outlasts the frames (plan-global may detour)
+    frames = int(np.clip(PIXEL_BUDGET / (width * height), 40, 240))
+    # the line outlasts the frames by what the camera sees ahead (obstacles are placed there
+    # too) plus a margin (plan-global may detour)
+    ahead = float(np.clip(agl / math.tan(math.radians(max(pitch, 1.0) + 20.0)), 40.0, 120.0))
+    length = speed * frames / rate + ahead + 40.0
     az = rng.uniform(0, 2 * math.pi)
     # start and goal about the site, in degrees (flat-earth offsets are ample at 100s of metres)
     m_per_deg = 111_320.0
@@ -122,6 +127,7 @@ def _scenario(index: int) -> Scenario:
         pitch=pitch, dist=dist, max_frames=frames,
         buildings=(4.0, 1.0, 2.0, 0.5)[mix], trees=(4.0, 10.0, 2.0, 4.0)[mix],
         poles=(1.0, 1.0, 4.0, 1.0)[mix], crowns=(2.0, 4.0, 2.0, 8.0)[mix], pole_radius=(0.15, 0.5),
+        obstacles_ahead=ahead, corridor=40.0,
         compressed="jpeg" if jpeg else "none", jpeg_quality=quality, texture=texture,
         exposure=float(np.round(rng.uniform(0.7, 1.3), 2)), ambient=float(np.round(rng.uniform(0.2, 0.5), 2)),
         sun_elevation=float(np.round(rng.uniform(15.0, 75.0))),

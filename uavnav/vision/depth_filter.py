@@ -130,7 +130,10 @@ DEFAULTS = dict(
                            # max_reference_lag frames back: the parallax a measurement sees
                            # no longer depends on the frame rate, speed, height or resolution
                            # (0 = always reference_lag). 10 px = the sample flight's lag 2
-    max_reference_lag=10,  # frames kept for the reference (memory: one pyramid each)
+    max_reference_lag=5,   # frames kept for the reference (memory: one pyramid each). Fit
+                           # half of the suite (world 01, 320x240 at 25 Hz, 6.7 m/s): cap 2 /
+                           # 5 / 10 -> coverage 36 / 54 / 63 %, 2-sigma calibration 98 / 93 /
+                           # 79 % (the motion error does not grow like sqrt(lag) at long lags)
 )
 
 
