@@ -69,12 +69,13 @@ DEFAULTS = dict(
     iterations=(1, 2, 2, 3),  # Gauss-Newton iterations per level, finest first
     sigma1=0.05,           # Simoncelli gradient-dependent noise (dimensionless)
     sigma2=4.0,            # Simoncelli constant noise (grey levels^2)
-    var_scale=2.6,         # correlated residuals (interpolation, pyramid blur, the error
-                           # floor that a longer baseline does not shrink); set on simulator
-                           # truth for a 2-sigma calibration >= 92 % (benchmarks/bench_depth.py:
-                           # 93.2 % / 92.2 % with reference_lag 2, Lanczos resampling,
-                           # shiftable windows and the near-side edge term; 2.4 gave 92.8 /
-                           # 91.7 %)
+    var_scale=3.4,         # correlated residuals (interpolation, pyramid blur, the error
+                           # floor that a longer baseline does not shrink). Fitted on the fit
+                           # half of the scenario suite (benchmarks/bench_suite.py --only fit,
+                           # with reference_parallax): 2.6 (the value set on the sample
+                           # flight alone) put 2 of 6 worlds in 90-98 % 2-sigma calibration,
+                           # 3.4 puts 3 (world 01 86.6 -> 89.0 %, 07 85.7 -> 88.3 %, 11 88.0
+                           # -> 90.1 %, 03 97.1 -> 97.9 %) for -2 points of coverage
     damping=0.05,          # Levenberg damping on coarse levels (relative to mean information)
     min_information=1e-9,  # minimum window information (1/rho^2 units)
     depth_min=2.0,         # m; rho_max = 1/depth_min

@@ -98,7 +98,11 @@ class TerrainNavigator:
     floor : float
         1-sigma (m) added to the corrected position's stated covariance.
     min_points : int
-        Fewer usable points: the frame only predicts.
+        Fewer usable points: the frame only predicts. 40, fitted on the fit half of the
+        scenario suite (benchmarks/bench_suite.py --only fit --terrain-param min_points=N):
+        200 / 80 / 40 registered 34 / 213 / 215 of world 01's 240 frames and 0 / 4 / 12 of
+        world 03's 78, corrected position error 0.50 / 0.47 / 0.47 m and 0.94 / 0.24 /
+        0.15 m; the other four worlds unchanged.
     initial_sigma : float or (3,) floats
         1-sigma (m) of the offset at the first frame (east, north, up). The vertical one is
         the datum's uncertainty: small when the geoid undulation was given, about 1 m when
@@ -114,7 +118,7 @@ class TerrainNavigator:
 
     def __init__(self, heights: Heightfield, *, stride: int | None = None, walk: float = 0.05,
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
-                 max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 200,
+                 max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 40,
                  initial_sigma: float | tuple[float, float, float] = 0.1,
                  scale_sigma: float = 0.0, warmup: float = 1.0,
                  use_odometry_cov: bool = False, max_tilt: float = 30.0):
