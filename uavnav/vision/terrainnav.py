@@ -73,8 +73,11 @@ class TerrainNavigator:
     ----------
     heights : Heightfield
         The DEM in the map frame's CRS (heights m AMSL, bilinear between samples).
-    stride : int
-        Pixel sub-sampling of the depth map (both axes).
+    stride : int or None
+        Pixel sub-sampling of the depth map (both axes). None: scaled with the image,
+        ``round(4 sqrt(W H / (320 x 240)))``, so every resolution gives about 4800 samples
+        (the 320 x 240 value of 4 px, at which ``min_points`` and ``inflation`` were set)
+        and the normals' baseline covers the same angle.
     walk : float
         Random-walk rate of the offset (m/√s): the odometry's drift velocity.
     use_odometry_cov : bool
@@ -95,7 +98,11 @@ class TerrainNavigator:
     floor : float
         1-sigma (m) added to the corrected position's stated covariance.
     min_points : int
-        Fewer usable points: the frame only predicts.
+        Fewer usable points: the frame only predicts. 40, fitted on the fit half of the
+        scenario suite (benchmarks/bench_suite.py --only fit --terrain-param min_points=N):
+        200 / 80 / 40 registered 34 / 213 / 215 of world 01's 240 frames and 0 / 4 / 12 of
+        world 03's 78, corrected position error 0.50 / 0.47 / 0.47 m and 0.94 / 0.24 /
+        0.15 m; the other four worlds unchanged.
     initial_sigma : float or (3,) floats
         1-sigma (m) of the offset at the first frame (east, north, up). The vertical one is
         the datum's uncertainty: small when the geoid undulation was given, about 1 m when
@@ -109,16 +116,17 @@ class TerrainNavigator:
         registered (0: all).
     """
 
-    def __init__(self, heights: Heightfield, *, stride: int = 4, walk: float = 0.05,
+    def __init__(self, heights: Heightfield, *, stride: int | None = None, walk: float = 0.05,
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
-                 max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 200,
+                 max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 40,
                  initial_sigma: float | tuple[float, float, float] = 0.1,
                  scale_sigma: float = 0.0, warmup: float = 1.0,
                  use_odometry_cov: bool = False, max_tilt: float = 30.0):
-        if stride < 1 or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
+        if (stride is not None and stride < 1) or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
             raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
         self.heights = heights
-        self.stride = int(stride)
+        self._stride = None if stride is None else int(stride)
+        self.stride = 4 if stride is None else int(stride)  # set per image size in _grid
         self.walk = float(walk)
         self.inflation = float(inflation)
         self.dem_sigma = float(dem_sigma)
@@ -141,6 +149,8 @@ class TerrainNavigator:
         key = (shape, tuple(np.asarray(K, float).ravel()))
         if self._rays is None or self._rays[0] != key:
             h, w = shape
+            if self._stride is None:
+                self.stride = max(1, int(round(4.0 * np.sqrt(h * w / (320.0 * 240.0)))))
             s = self.stride
             v, u = np.mgrid[s // 2:h:s, s // 2:w:s]
             Ki = np.linalg.inv(np.asarray(K, float))
