@@ -8,7 +8,7 @@ LOG ...`` runs:
 2. **Map**: one task per log (:func:`flight_increment`): the log's depth maps, exactly as
    ``build-riskmap`` makes them (:mod:`uavnav.vision.pipeline`), fused into a
    :class:`~uavnav.riskmap.map.RiskMap` on the block of the common grid the flight can see
-   (its trajectory plus the camera range), unclamped (:mod:`uavnav.fleet.increment`); the task
+   (its trajectory plus the camera range to the image corners), unclamped (:mod:`uavnav.fleet.increment`); the task
    returns the block's log-odds increment. Memory per task is that block, not the whole grid.
 3. **Reduce**: a pairwise tree sum of the increments (``dask.delayed``), then one clamp.
 
@@ -142,19 +142,23 @@ def plan_tasks(logs: Sequence[str], config: RiskMapConfig, vision: VisionSetting
     """The common grid (a :class:`~uavnav.riskmap.setup.FlightRiskMap`) and one task per log."""
     from uavnav.io.route import read_route
 
-    trajs, crs = [], None
+    trajs, reaches, crs = [], [], None
     for p in logs:
         log, setup = _open_setup(p, vision, crs)
         with log:
             crs = crs or setup.crs
             trajs.append(np.asarray(setup.trajectory_map, float))
+            cam = log.camera
+            # max_range is along the optical axis: a ray to the image corner reaches farther
+            corner = np.hypot(cam.width / (2 * cam.K[0, 0]), cam.height / (2 * cam.K[1, 1]))
+            reaches.append(config.max_range * float(np.sqrt(1.0 + corner**2)) + 2.0 * config.cell)
     route = read_route(vision.route_path) if vision.route_path else None
     common = build_riskmap(config, route=route, dem_path=vision.dem, trajectory=np.concatenate(trajs),
                            crs=crs)
     spec = common.map.spec
     tasks = []
-    for p, traj in zip(logs, trajs, strict=True):
-        i0, i1, j0, j1 = _block(spec, traj, config.max_range)
+    for p, traj, reach in zip(logs, trajs, reaches, strict=True):
+        i0, i1, j0, j1 = _block(spec, traj, reach)
         if i1 <= i0 or j1 <= j0:
             raise ConfigError("bounds", f"{p}: the flight sees no part of the common grid")
         sub = GridSpec(spec.crs, spec.west + j0 * spec.cell, spec.north - i0 * spec.cell, spec.z_bottom,
