@@ -141,12 +141,6 @@ def _counts(reader):
     return [(s.channels[cid], n) for cid, n in s.statistics.channel_message_counts.items()]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 17 not done: a wall approached head-on is mapped too late "
-    "(no parallax at the focus of expansion, upper wall outside the camera's view); "
-    "benchmarks/bench_fly.py: occupied cells entered on every wall seed",
-)
 def test_flying_the_wall_scenario_does_not_enter_the_wall():
     import tempfile
 

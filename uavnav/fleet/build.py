@@ -8,8 +8,9 @@ LOG ...`` runs:
 2. **Map**: one task per log (:func:`flight_increment`): the log's depth maps, exactly as
    ``build-riskmap`` makes them (:mod:`uavnav.vision.pipeline`), fused into a
    :class:`~uavnav.riskmap.map.RiskMap` on the block of the common grid the flight can see
-   (its trajectory plus the camera range to the image corners), unclamped (:mod:`uavnav.fleet.increment`); the task
-   returns the block's log-odds increment. Memory per task is that block, not the whole grid.
+   (its trajectory plus the camera range to the image corners), unclamped
+   (:mod:`uavnav.fleet.increment`); the task returns the block's log-odds increment. Memory
+   per task is that block, not the whole grid.
 3. **Reduce**: a pairwise tree sum of the increments (``dask.delayed``), then one clamp.
 
 The engine is Dask: ``scheduler`` is ``"sync"``, ``"threads"``, ``"processes"``, ``"local"``
