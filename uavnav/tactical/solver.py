@@ -55,6 +55,7 @@ import numpy as np
 
 from uavnav.errors import ConfigError, InputError, NoPathError
 from uavnav.tactical._kernels import (
+    _dial,
     _diff,
     _diff_inplace,
     _invalidate,
@@ -189,6 +190,30 @@ def _offsets(padded_shape) -> np.ndarray:
     return (_MOVES[:, 0] * nyp * nxp + _MOVES[:, 1] * nxp + _MOVES[:, 2]).astype(np.int64)
 
 
+_MAX_BUCKETS = 4096
+# Deterministic alpha = 1: fast sweeps below this cost roughness (see :func:`_roughness`), the
+# bucket Dijkstra above it and after _SWEEP_BUDGET sweeps (both exact; the choice is speed only:
+# measured on 256x256x48 with rates uniform in [1, 1 + a), the sweeps win up to roughness ~0.07,
+# a = 0.2, and need 3-5x the Dijkstra's time at a = 0.5..1; see benchmarks/bench_tactical.py).
+_ROUGH_SWEEPS = 0.07
+_SWEEP_BUDGET = 32
+
+
+def _bucket_width(cheapest: float, dearest: float) -> tuple[float, int]:
+    """Bucket width and ring size for :func:`_dial` from the cheapest and dearest move (cost units).
+
+    Width: the cheapest move, less a relative 1e-9 so that rounding never puts a successor in
+    its predecessor's bucket (then each cell is final when taken: label setting); only when
+    that would need more than ``_MAX_BUCKETS`` buckets to span one move it is widened (label
+    correcting: a cell may be taken again, same fixed point).
+    """
+    width = cheapest * (1.0 - 1e-9)
+    if not np.isfinite(dearest) or dearest <= 0:
+        dearest = cheapest
+    width = max(width, dearest / _MAX_BUCKETS)
+    return width, int(dearest / width) + 3
+
+
 def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: float = 0.0,
           crash_cost: float | None = None, tol: float | None = None, max_sweeps: int = 100000,
           warm: Solution | None = None, inplace: bool = False,
@@ -260,15 +285,18 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         else:
             box = np.array([v for sl, n in zip(changed_box, shape, strict=True) for v in sl.indices(n)[:2]],
                            np.int64)
-        seeds, nchanged, mn, mr, bad = _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active,
-                                                     stochastic, float(crash), box)
+        seeds, nchanged, mn, mr, xn, xr, bad = _diff_inplace(node, rate, node_p, rate_p, offs, J, pol,
+                                                             active, stochastic, float(crash), box)
         # padded, inclusive, one cell of margin: where the diff may have activated cells
         scan = np.array([box[0], box[1] + 1, box[2], box[3] + 1, box[4], box[5] + 1], np.int64)
         # unchanged cells were checked by the previous solve: combine with its minima
+        # (and maxima: bounds on the dearest move, which only size the bucket queue)
         mn = min(mn, warm.stats.get("min_node", mn))
         mr = min(mr, warm.stats.get("min_rate", mr))
+        xn = max(xn, warm.stats.get("max_node", xn))
+        xr = max(xr, warm.stats.get("max_rate", xr))
     else:
-        node_p, rate_p, mn, mr, bad = _pad_fields(node, rate)
+        node_p, rate_p, J0, mn, mr, xn, xr, rough, bad = _pad_fields(node, rate, float(cell))
     if bad:
         raise InputError("cost fields contain NaN or -inf")
     if alpha == 1.0:
@@ -285,7 +313,11 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
     if not (warm is not None and inplace):
         scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
     reset = 0
-    stats: dict = {"min_node": float(mn), "min_rate": float(mr)}
+    stats: dict = {"min_node": float(mn), "min_rate": float(mr), "max_node": float(xn), "max_rate": float(xr)}
+    if warm is None or not inplace:
+        stats["roughness"] = float(rough)
+    elif "roughness" in warm.stats:
+        stats["roughness"] = warm.stats["roughness"]  # of the field before the (local) change
     if warm is not None:
         if not inplace:
             crash = warm.crash_cost
@@ -300,8 +332,7 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
                                  max(scan[3], rbox[3]), min(scan[4], rbox[4]), max(scan[5], rbox[5])])
         stats["changed_cells"] = int(nchanged)
     else:
-        blocked = np.isposinf(node_p)
-        J = np.where(blocked, -INF, INF)
+        J = J0
         pol = np.full(node_p.size, -1, np.int8)
         crash = INF
         if stochastic:
@@ -312,6 +343,7 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
             crash = float(crash_cost) if crash_cost is not None else max(2.0 * jmax, 10.0 * diag)
             # start from above: value iteration then mostly lowers values, which the sweeps
             # propagate far faster than the slow climb up from the deterministic field
+            blocked = J0 == -INF
             J = np.full(node_p.size, crash)
             J[blocked] = -INF
             pol = det.policy.copy()
@@ -328,10 +360,32 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         sweeps, updates, n_left = _sweeps(
             J, pol, active, acc, node_p, rate_p, offs, lens, float(alpha), float(tol), gflat, pshape_a,
             int(max_sweeps), 0, True, float(slip), float(crash), _SLIP_TABLE, _SLIP_COUNT)
+    elif alpha == 1.0:
+        rough = stats.get("roughness", 0.0)
+        sweeps, updates, n_left = 0, 0, 1
+        if rough < _ROUGH_SWEEPS:
+            # smooth costs: straight-ish optimal paths, which a few fast sweeps settle
+            sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
+                                                   1.0, gflat, pshape_a, min(_SWEEP_BUDGET, int(max_sweeps)),
+                                                   0, scan)
+            stats["method"] = "push sweeps"
+            # the sweeps leave active the cells anywhere whose value dropped since they pushed it
+            scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
+        if n_left:
+            # label setting: Dijkstra over a bucket queue of width <= the cheapest move
+            cheapest = mn + (cell if mr >= 0 else cell * np.sqrt(3.0)) * mr
+            dearest = max(xn, 0.0) + cell * np.sqrt(3.0) * max(xr, 0.0)
+            width, nring = _bucket_width(cheapest, dearest)
+            pops, dial_updates = _dial(J, pol, active, node_p, rate_p, offs, 0.5 * lens, gflat, pshape_a,
+                                       scan, width, nring)
+            sweeps, updates, n_left = sweeps + 1, updates + dial_updates, 0
+            stats["method"] = "dial" if sweeps == 1 else "push sweeps + dial"
+            stats.update(pops=int(pops), bucket_width=float(width), buckets=int(nring))
     else:
         # forbidden cells hold J = -inf: no relaxation can ever improve on it
         sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
                                                float(alpha), gflat, pshape_a, int(max_sweeps), 0, scan)
+        stats["method"] = "push sweeps"
     elapsed = time.perf_counter() - t0
     return Solution(spec_shape=shape, cell=float(cell), goal=goal, alpha=float(alpha), slip=float(slip),
                     crash_cost=float(crash), tol=float(tol), J=J, policy=pol, node=node_p, rate=rate_p,
