@@ -80,8 +80,9 @@ def _rss_mb() -> float:
 
 def run_ours(dem: str, start: list, goal: list, out: str, level: int | None, crs: str) -> dict:
     """The ``uavnav plan-global`` command, in process (after imports), coordinates in the DEM CRS."""
+    from uavnav.cli.plan_global import plan_global
+
     import uavnav.strategic.global_plan as st
-    from cli.plan_global import plan_global
 
     captured = {}
     orig = st.plan_route

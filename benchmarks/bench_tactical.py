@@ -19,6 +19,15 @@ Measured:
 * replanning: a 3x3x3 block of obstacles dropped on the optimal path half-way; the warm-started
   ``solve(..., warm=previous)`` against a cold solve of the changed grid (same cost to 1e-9).
 
+* ``--riskmap OUT``: the costs ``plan-local`` builds (``tactical_objective`` with the default
+  weights, ``--agl 25`` as in the Makefile) from ``OUT/riskmap.tif`` and ``OUT/route.geojson`` of
+  ``make pipeline OUT=...``, first leg's goal; MCP gets the same per-metre costs (``rate``, +inf
+  where forbidden: the default per-metre form has no node cost) with ``sampling`` = cell size,
+  timed over the whole field (``find_costs([goal])``, what our solve computes) and stopped at
+  the leg's start.
+
+Every problem ends in a table row: figure, ours, MCP, ratio, goal (issue 18).
+
 Run: ``.venv/bin/python benchmarks/bench_tactical.py [--sizes 64x64x16,128x128x32,256x256x48]``
 (scikit-image is a bench extra; never imported by uavnav/ or the default tests).
 """
@@ -45,7 +54,7 @@ def make_grid(shape, rng, frac=0.2, uniform=True):
 
 def ours(costs):
     ctx = PlanContext(risk=np.zeros(costs.shape), spec=_spec(costs.shape),
-                               ground=np.zeros(costs.shape[1:]))
+                      ground=np.zeros(costs.shape[1:]))
     fields = cost_fields(WeightedSum([(1.0, CellRateObjective(costs))]), ctx)
     t0 = time.perf_counter()
     sol = solve(fields, 1.0, (0, 0, 0))
@@ -58,62 +67,92 @@ def _spec(shape):
     return GridSpec("EPSG:32610", 0.0, float(ny), 0.0, 1.0, nx, ny, nz)
 
 
-def mcp(costs):
+def mcp(costs, start=(0, 0, 0), end=None, cell=1.0):
+    """MCP_Geometric's cumulative cost from ``start`` (stopped when ``end`` is settled, if given)."""
     from skimage.graph import MCP_Geometric  # a bench extra: imported only when run
 
     t0 = time.perf_counter()
-    m = MCP_Geometric(costs, fully_connected=True)
-    cum, _ = m.find_costs([(0, 0, 0)], [tuple(n - 1 for n in costs.shape)])
+    m = MCP_Geometric(costs, fully_connected=True, sampling=(cell,) * 3)
+    ends = None if end is None else [tuple(end)] if end != "corner" else [tuple(n - 1 for n in costs.shape)]
+    cum, _ = m.find_costs([tuple(start)], ends)
     return cum, time.perf_counter() - t0
+
+
+ROWS: list[tuple[str, float, float, float, str]] = []
 
 
 def bench(shape, seed, repeat, uniform=True):
     rng = np.random.default_rng(seed)
     costs = make_grid(shape, rng, uniform=uniform)
-    ncell = int(np.prod(shape))
-    t_ours, t_mcp = [], []
-    for _ in range(repeat):
-        sol, fields, t = ours(costs)
-        t_ours.append(t)
-        cum, tm = mcp(costs)
-        t_mcp.append(tm)
-    J = sol.cost_to_go()
+    ctx = PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
+    fields = cost_fields(WeightedSum([(1.0, CellRateObjective(costs))]), ctx)
     end = tuple(n - 1 for n in shape)
+    label = (f"tactical {shape[2]}x{shape[1]}x{shape[0]}, "
+             + ("uniform cost" if uniform else "costs in [1, 2) (--random-costs)"))
+    compare(label, fields, costs, 1.0, (0, 0, 0), end, repeat, "corner",
+            goal_ratio=0.1 if uniform else 0.25)
+
+
+def compare(label, fields, costs, cell, goal, end, repeat, mcp_end, goal_ratio, mcp_full=False):
+    """Time our cold solve against MCP (same process), check the fields, then a replan."""
+    shape = costs.shape
+    ncell = int(np.prod(shape))
+    t_ours, t_mcp, t_full = [], [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        sol = solve(fields, cell, goal)
+        t_ours.append(time.perf_counter() - t0)
+        cum, tm = mcp(costs, goal, mcp_end, cell)
+        t_mcp.append(tm)
+        if mcp_full:
+            cum, tf = mcp(costs, goal, None, cell)
+            t_full.append(tf)
+    J = sol.cost_to_go()
     both = np.isfinite(J) & np.isfinite(cum) & (cum > 0)
     rel = float(np.max(np.abs(J[both] - cum[both]) / cum[both]))
     rel_end = abs(J[end] - cum[end]) / cum[end]
     to, tm = min(t_ours), min(t_mcp)
-    print(f"{shape[2]}x{shape[1]}x{shape[0]} ({ncell / 1e6:.2f} M cells, "
-          f"{np.isinf(costs).mean() * 100:.1f}% blocked): corner cost ours {J[end]:.10f} "
-          f"MCP {cum[end]:.10f} rel diff {rel_end:.2e}; field max rel diff {rel:.2e} "
-          f"over {both.sum()} cells")
-    print(f"    time ours {to:.3f} s ({sol.sweeps} sweeps, {sol.updates / ncell:.2f} updates/cell) "
-          f"MCP {tm:.3f} s  ratio ours/MCP {to / tm:.3f}   (best of {repeat})")
+    print(f"{label}: {shape[2]}x{shape[1]}x{shape[0]} ({ncell / 1e6:.2f} M cells, "
+          f"{np.isinf(costs).mean() * 100:.1f}% blocked, cost roughness "
+          f"{sol.stats.get('roughness', 0):.3f}): "
+          f"cost from {end} ours {J[end]:.10f} MCP {cum[end]:.10f} rel diff {rel_end:.2e}; field max rel "
+          f"diff {rel:.2e} over {both.sum()} cells")
+    print(f"    time ours {to:.3f} s ({sol.stats.get('method')}: {sol.sweeps} sweeps, "
+          f"{sol.updates / ncell:.2f} updates/cell) MCP {tm:.3f} s{' to ' + str(end) if mcp_full else ''} "
+          f" ratio ours/MCP {to / tm:.3f}   (best of {repeat})")
+    if mcp_full:
+        tf = min(t_full)
+        print(f"    MCP over the whole field (what our solve computes): {tf:.3f} s, ratio ours/MCP "
+              f"{to / tf:.3f}")
+        ROWS.append((label + ", whole field", to, tf, to / tf, f"<= {goal_ratio}"))
+    ROWS.append((label + (f", MCP stopped at {end}" if mcp_full else ""), to, tm, to / tm,
+                 f"<= {goal_ratio}"))
 
-    # replanning: an obstacle appears on the optimal path half-way from the far corner
+    # replanning: an obstacle appears on the optimal path half-way from the far cell
     path = sol.path_from(end)
     k, i, j = path[len(path) // 2]
-    costs2 = costs.copy()
     sl = tuple(slice(max(c - 1, 0), c + 2) for c in (k, i, j))
-    costs2[sl] = np.inf
-    ctx = PlanContext(risk=np.zeros(shape), spec=_spec(shape), ground=np.zeros(shape[1:]))
-    f2 = cost_fields(WeightedSum([(1.0, CellRateObjective(costs2))]), ctx)
+    node2 = fields.node.copy()
+    node2[sl] = np.inf
+    node2[goal] = fields.node[goal]
+    f2 = CostFields(node2, fields.rate)
+    blocked2 = np.isinf(node2)
     t_warm, t_copy, t_cold, t_box = [], [], [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        warm = solve(f2, 1.0, (0, 0, 0), warm=sol)
+        warm = solve(f2, cell, goal, warm=sol)
         t_copy.append(time.perf_counter() - t0)
         prev = copy.deepcopy(sol)
         t0 = time.perf_counter()
-        warm = solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True)
+        warm = solve(f2, cell, goal, warm=prev, inplace=True)
         t_warm.append(time.perf_counter() - t0)
         prev = copy.deepcopy(sol)
         t0 = time.perf_counter()
-        boxed = solve(f2, 1.0, (0, 0, 0), warm=prev, inplace=True, changed_box=sl)
+        boxed = solve(f2, cell, goal, warm=prev, inplace=True, changed_box=sl)
         t_box.append(time.perf_counter() - t0)
         assert np.array_equal(boxed.J, warm.J)
         t0 = time.perf_counter()
-        cold = solve(f2, 1.0, (0, 0, 0))
+        cold = solve(f2, cell, goal)
         t_cold.append(time.perf_counter() - t0)
     Jw, Jc = warm.cost_to_go(), cold.cost_to_go()
     fin = np.isfinite(Jc)
@@ -121,7 +160,7 @@ def bench(shape, seed, repeat, uniform=True):
     if not np.array_equal(fin, np.isfinite(Jw)):
         same = np.inf
     new_path = warm.path_from(end)
-    avoids = not np.any(np.isinf(costs2[tuple(new_path.T)]))
+    avoids = not np.any(blocked2[tuple(new_path.T)])
     print(f"    replan after a 3x3x3 obstacle at {(int(k), int(i), int(j))} on the path: warm (in place) "
           f"{min(t_warm):.4f} s ({warm.reset_cells} cells reset, {warm.updates} updates, {warm.sweeps} "
           f"sweeps), cold {min(t_cold):.3f} s, ratio warm/cold {min(t_warm) / min(t_cold):.3f} "
@@ -130,6 +169,25 @@ def bench(shape, seed, repeat, uniform=True):
           f"field max rel diff warm vs cold {same:.1e}; cost {Jc[end]:.6f} (was {J[end]:.6f}); "
           f"new path avoids it: {avoids}")
     return to / tm, min(t_warm) / min(t_cold), rel
+
+
+def bench_riskmap(out_dir, repeat, agl=25.0):
+    """The costs plan-local builds from ``OUT/riskmap.tif`` (first leg), against MCP."""
+    from uavnav.tactical.legs import make_legs
+    from uavnav.tactical.local_plan import LegObjective, LocalPlanConfig, _read_inputs
+
+    cfg = LocalPlanConfig(agl=agl)
+    inp = _read_inputs(f"{out_dir}/riskmap.tif", f"{out_dir}/route.geojson", cfg, None, lambda m: None)
+    spec = inp.ctx.spec
+    leg = [lg for lg in make_legs(spec, inp.waypoints) if lg.start_cell[0] >= 0][0]
+    fields = cost_fields(LegObjective(cfg, inp.agl)(leg), inp.ctx)
+    free = np.isfinite(fields.node)
+    if np.any(fields.node[free] != 0):
+        print("riskmap: skipped (node costs present: not representable by MCP_Geometric)")
+        return
+    costs = np.where(free, fields.rate, np.inf)
+    compare(f"tactical, risk-map costs ({out_dir}/riskmap.tif, {spec.cell:g} m cells)", fields, costs,
+            spec.cell, leg.goal_cell, leg.start_cell, repeat, leg.start_cell, 0.25, mcp_full=True)
 
 
 def bench_slip(shape, seed, p=0.1):
@@ -202,6 +260,10 @@ def main():
                     help="directory of `make pipeline` outputs (riskmap.tif, local.geojson) to check "
                          "against the simulator truth; skipped when absent")
     ap.add_argument("--truth", default="samples/flight.truth.npz")
+    ap.add_argument("--riskmap", default=None, metavar="OUT",
+                    help="also time the costs plan-local builds from OUT/riskmap.tif, OUT/route.geojson "
+                         "(make pipeline OUT=...)")
+    ap.add_argument("--no-slip", action="store_true", help="skip the stochastic solver's figures")
     args = ap.parse_args()
     # compile the numba kernels outside the timings
     ours(make_grid((4, 5, 6), np.random.default_rng(0)))
@@ -213,7 +275,10 @@ def main():
     for size in args.sizes.split(","):
         nx, ny, nz = (int(v) for v in size.lower().split("x"))
         bench((nz, ny, nx), args.seed, args.repeat, uniform=not args.random_costs)
-    bench_slip((16, 64, 64), args.seed)
+    if args.riskmap:
+        bench_riskmap(args.riskmap, args.repeat)
+    if not args.no_slip:
+        bench_slip((16, 64, 64), args.seed)
     from pathlib import Path
 
     if (Path(args.samples_out) / "local.geojson").exists() and Path(args.truth).exists():
@@ -221,6 +286,9 @@ def main():
     else:
         print(f"samples: skipped ({args.samples_out}/local.geojson or {args.truth} missing; "
               "run make pipeline)")
+    print("\n| figure | uavnav | MCP_Geometric | ratio | goal |\n|---|---|---|---|---|")
+    for label, a, b, r, g in ROWS:
+        print(f"| {label} | {a:.3f} s | {b:.3f} s | {r:.3f} | {g} |")
 
 
 if __name__ == "__main__":

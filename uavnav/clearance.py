@@ -77,33 +77,42 @@ def _to_metres(src, band: int, z_units: str | None):
     return _UNIT_M[key], scale, offset
 
 
-def _track_pixels(src, a_xy, b_xy, crs) -> np.ndarray:
-    """Fractional (col, row) pixel coordinates of the leg's ground track, densely sampled."""
+def _track_pixels(src, p: np.ndarray, q: np.ndarray, crs) -> list[np.ndarray]:
+    """Per leg ``p[i] -> q[i]`` ((m, 2) metres in ``crs``), fractional (col, row) pixel coordinates
+    of its ground track, densely sampled (two coordinate transforms for all the legs)."""
     dst = as_crs(src.crs)
-    # a first, coarse pass fixes the sampling density in source pixels
-    ex, ey = warp_transform(as_crs(crs), dst, [a_xy[0], b_xy[0]], [a_xy[1], b_xy[1]])
     inv = ~src.transform
-    c0, r0 = inv @ (ex[0], ey[0])
-    c1, r1 = inv @ (ex[1], ey[1])
-    n = int(np.ceil(np.hypot(c1 - c0, r1 - r0) / _STEP_PX)) + 1
-    # the track is straight in the planning CRS; its image in the source CRS may curve
-    s = np.linspace(0.0, 1.0, max(n, 2))
-    x = a_xy[0] + s * (b_xy[0] - a_xy[0])
-    y = a_xy[1] + s * (b_xy[1] - a_xy[1])
-    sx, sy = warp_transform(as_crs(crs), dst, x, y)
     a, b, c, d, e, f = inv.a, inv.b, inv.c, inv.d, inv.e, inv.f
+    # a first, coarse pass (the end points) fixes each leg's sampling density in source pixels
+    ends = np.concatenate([p, q])
+    ex, ey = warp_transform(as_crs(crs), dst, ends[:, 0], ends[:, 1])
+    ex, ey = np.asarray(ex), np.asarray(ey)
+    col, row = a * ex + b * ey + c, d * ex + e * ey + f
+    m = len(p)
+    n = np.ceil(np.hypot(col[m:] - col[:m], row[m:] - row[:m]) / _STEP_PX).astype(np.int64) + 1
+    n = np.maximum(n, 2)
+    # the track is straight in the planning CRS; its image in the source CRS may curve
+    s = np.concatenate([np.linspace(0.0, 1.0, k) for k in n])
+    leg = np.repeat(np.arange(m), n)
+    x = p[leg, 0] + s * (q[leg, 0] - p[leg, 0])
+    y = p[leg, 1] + s * (q[leg, 1] - p[leg, 1])
+    sx, sy = warp_transform(as_crs(crs), dst, x, y)
     sx, sy = np.asarray(sx), np.asarray(sy)
-    return np.column_stack([a * sx + b * sy + c, d * sx + e * sy + f])
+    px = np.column_stack([a * sx + b * sy + c, d * sx + e * sy + f])
+    return np.split(px, np.cumsum(n)[:-1])
 
 
-def _crossed_cells(px: np.ndarray) -> np.ndarray:
-    """(row, col) of every cell the polyline through ``px`` (fractional (col, row)) passes through.
+def _crossed_cells(pxs: list[np.ndarray]) -> list[np.ndarray]:
+    """Per polyline in ``pxs`` (fractional (col, row)), (row, col) of every cell it passes through,
+    sorted by (row, col).
 
     Exact for the polyline: each chord is cut where it crosses a grid line and the cell of
     every piece's midpoint is taken, so a cell the track enters by any amount counts, and
-    one it only touches at a corner does not.
+    one it only touches at a corner does not. All polylines are cut in one pass.
     """
-    p, q = px[:-1], px[1:]
+    leg = np.concatenate([np.full(len(px) - 1, i) for i, px in enumerate(pxs)])
+    p = np.concatenate([px[:-1] for px in pxs])
+    q = np.concatenate([px[1:] for px in pxs])
     d = q - p
     ts = [np.zeros(len(p)), np.ones(len(p))]
     for axis in (0, 1):
@@ -118,7 +127,137 @@ def _crossed_cells(px: np.ndarray) -> np.ndarray:
     tm = 0.5 * (a + b)
     pts = p[:, None, :] + tm[..., None] * d[:, None, :]
     pts = pts[ok]
-    return np.unique(np.column_stack([np.floor(pts[:, 1]), np.floor(pts[:, 0])]).astype(np.int64), axis=0)
+    owner = np.broadcast_to(leg[:, None], ok.shape)[ok]
+    cells = np.unique(np.column_stack([owner, np.floor(pts[:, 1]), np.floor(pts[:, 0])]).astype(np.int64),
+                      axis=0)
+    cuts = np.searchsorted(cells[:, 0], np.arange(1, len(pxs)))
+    return [c[:, 1:] for c in np.split(cells, cuts)]
+
+
+class SourceRaster:
+    """The elevation raster as the user gave it, opened once for many measurements.
+
+    Cells are read through a cache of 512 x 512 windows, so a route's legs and points cost one
+    read per window they touch (the values are those of a per-leg read: same cells, same mask).
+    Use as a context manager; :func:`leg_clearances` and :func:`terrain_at` open one per call.
+
+    Parameters
+    ----------
+    dem_path : path
+    band, z_units, assume_crs
+        How the raster's heights are read: band (1-based), vertical units (``None``/"auto":
+        the band's metadata, else metres), CRS for a raster without one.
+    """
+
+    TILE = 512
+
+    def __init__(self, dem_path: str | os.PathLike, *, band: int = 1, z_units: str | None = None,
+                 assume_crs=None):
+        self.path = dem_path
+        try:
+            self.src = rasterio.open(dem_path)
+        except rasterio.errors.RasterioIOError as exc:
+            raise InputError(f"cannot read DEM {dem_path}: {exc}") from None
+        try:
+            self.geom = _geometry(self.src, assume_crs)
+            if not 1 <= band <= self.src.count:
+                raise InputError(f"{dem_path}: no band {band} (the raster has {self.src.count})")
+            self.band = band
+            self.units = _to_metres(self.src, band, z_units)
+        except BaseException:
+            self.src.close()
+            raise
+        self._tiles: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    def __enter__(self) -> SourceRaster:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.src.close()
+        self._tiles.clear()
+
+    def _tile(self, ti: int, tj: int) -> tuple[np.ndarray, np.ndarray]:
+        """(heights in metres, bad = nodata / masked / non-finite) of one cached window."""
+        key = (ti, tj)
+        if key not in self._tiles:
+            t = self.TILE
+            r0, c0 = ti * t, tj * t
+            win = rasterio.windows.Window(c0, r0, min(t, self.src.width - c0), min(t, self.src.height - r0))
+            try:
+                z = self.src.read(self.band, window=win, masked=True)
+            except rasterio.errors.RasterioIOError as exc:
+                raise InputError(f"cannot read DEM {self.path}: {exc}") from None
+            raw = np.ma.filled(z.astype(float), np.nan)
+            bad = np.ma.getmaskarray(z) | ~np.isfinite(raw)
+            unit, scale, offset = self.units
+            self._tiles[key] = ((raw * scale + offset) * unit, bad)
+        return self._tiles[key]
+
+    def cells(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(heights m, bad) of source cells (rows, cols), all inside the raster."""
+        t = self.TILE
+        z = np.empty(len(rows))
+        bad = np.empty(len(rows), bool)
+        key = (rows // t) * (self.src.width // t + 1) + cols // t
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, np.int64)
+        for a, b in zip(starts, np.r_[starts[1:], len(ks)], strict=True):
+            idx = order[a:b]
+            ti, tj = int(rows[idx[0]] // t), int(cols[idx[0]] // t)
+            zt, bt = self._tile(ti, tj)
+            lr, lc = rows[idx] - ti * t, cols[idx] - tj * t
+            z[idx], bad[idx] = zt[lr, lc], bt[lr, lc]
+        return z, bad
+
+    def legs(self, xy: np.ndarray, alt: np.ndarray, crs) -> list[LegClearance]:
+        """Every leg ``xy[i] -> xy[i+1]`` flown at ``alt`` (see :func:`leg_clearances`)."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        alt = np.asarray(alt, float)
+        return self.segments(xy[:-1], xy[1:], np.minimum(alt[:-1], alt[1:]), crs)
+
+    def segments(self, p: np.ndarray, q: np.ndarray, alt_low: np.ndarray, crs) -> list[LegClearance]:
+        """Legs ``p[i] -> q[i]`` ((m, 2) metres in ``crs``) whose lower end flies at ``alt_low[i]`` m."""
+        p = np.asarray(p, float).reshape(-1, 2)
+        q = np.asarray(q, float).reshape(-1, 2)
+        if len(p) == 0:
+            return []
+        h, w = self.src.height, self.src.width
+        per_leg = _crossed_cells(_track_pixels(self.geom, p, q, crs))
+        inside = [(c[:, 0] >= 0) & (c[:, 0] < h) & (c[:, 1] >= 0) & (c[:, 1] < w) for c in per_leg]
+        cells = np.concatenate([c[m] for c, m in zip(per_leg, inside, strict=True)])
+        z, bad = self.cells(cells[:, 0], cells[:, 1])
+        out = []
+        k = 0
+        for i, m in enumerate(inside):
+            n = int(m.sum())
+            outside = bool((~m).any())
+            if n == 0:
+                out.append(LegClearance(np.nan, np.nan, 0, 0, True))
+                continue
+            zi, bi = z[k:k + n], bad[k:k + n]
+            k += n
+            good = zi[~bi]
+            zmax = float(good.max()) if good.size else np.nan
+            clear = float(alt_low[i] - zmax) if np.isfinite(zmax) else np.nan
+            out.append(LegClearance(zmax, clear, n, int(bi.sum()), outside))
+        return out
+
+    def terrain(self, xy: np.ndarray, crs) -> np.ndarray:
+        """Height (m) of the source cell containing each point; NaN on nodata or outside."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        sx, sy = warp_transform(as_crs(crs), as_crs(self.geom.crs), xy[:, 0], xy[:, 1])
+        inv = ~self.src.transform
+        col = np.floor(inv.a * np.asarray(sx) + inv.b * np.asarray(sy) + inv.c).astype(np.int64)
+        row = np.floor(inv.d * np.asarray(sx) + inv.e * np.asarray(sy) + inv.f).astype(np.int64)
+        out = np.full(len(xy), np.nan)
+        ok = (row >= 0) & (row < self.src.height) & (col >= 0) & (col < self.src.width)
+        z, bad = self.cells(row[ok], col[ok])
+        out[ok] = np.where(bad, np.nan, z)
+        return out
 
 
 def leg_clearances(dem_path: str | os.PathLike, xy: np.ndarray, alt: np.ndarray, crs, *,
@@ -143,21 +282,8 @@ def leg_clearances(dem_path: str | os.PathLike, xy: np.ndarray, alt: np.ndarray,
     -------
     list of LegClearance, one per leg (N - 1).
     """
-    xy = np.asarray(xy, float)
-    alt = np.asarray(alt, float)
-    out = []
-    try:
-        with rasterio.open(dem_path) as src:
-            src_crs_holder = _geometry(src, assume_crs)
-            if not 1 <= band <= src.count:
-                raise InputError(f"{dem_path}: no band {band} (the raster has {src.count})")
-            units = _to_metres(src, band, z_units)
-            for i in range(len(xy) - 1):
-                out.append(_one_leg(src, src_crs_holder, band, units, xy[i], xy[i + 1],
-                                    min(alt[i], alt[i + 1]), crs))
-    except rasterio.errors.RasterioIOError as exc:
-        raise InputError(f"cannot read DEM {dem_path}: {exc}") from None
-    return out
+    with SourceRaster(dem_path, band=band, z_units=z_units, assume_crs=assume_crs) as src:
+        return src.legs(xy, alt, crs)
 
 
 def _geometry(src, assume_crs):
@@ -176,42 +302,8 @@ class _WithCrs:
         self.crs, self.transform, self.width, self.height = crs, src.transform, src.width, src.height
 
 
-def _one_leg(src, geom, band, units, a, b, alt_low, crs) -> LegClearance:
-    px = _track_pixels(geom, a, b, crs)
-    cells = _crossed_cells(px)
-    inside = (cells[:, 0] >= 0) & (cells[:, 0] < src.height) & (cells[:, 1] >= 0) & (cells[:, 1] < src.width)
-    outside = bool((~inside).any())
-    cells = cells[inside]
-    if len(cells) == 0:
-        return LegClearance(np.nan, np.nan, 0, 0, True)
-    r0, c0 = cells.min(axis=0)
-    r1, c1 = cells.max(axis=0) + 1
-    win = rasterio.windows.Window(int(c0), int(r0), int(c1 - c0), int(r1 - r0))
-    z = src.read(band, window=win, masked=True)
-    vals = z[cells[:, 0] - r0, cells[:, 1] - c0]
-    bad = np.ma.getmaskarray(vals) | ~np.isfinite(np.ma.filled(vals.astype(float), np.nan))
-    unit, scale, offset = units
-    good = (np.ma.filled(vals.astype(float), np.nan)[~bad] * scale + offset) * unit
-    zmax = float(good.max()) if good.size else np.nan
-    clear = float(alt_low - zmax) if np.isfinite(zmax) else np.nan
-    return LegClearance(zmax, clear, int(len(cells)), int(bad.sum()), outside)
-
-
 def terrain_at(dem_path: str | os.PathLike, xy: np.ndarray, crs, *, band: int = 1,
                z_units: str | None = None, assume_crs=None) -> np.ndarray:
     """Height (m, the DEM's vertical datum) of the source cell containing each point; NaN on nodata."""
-    xy = np.asarray(xy, float).reshape(-1, 2)
-    with rasterio.open(dem_path) as src:
-        geom = _geometry(src, assume_crs)
-        unit, scale, offset = _to_metres(src, band, z_units)
-        sx, sy = warp_transform(as_crs(crs), as_crs(geom.crs), xy[:, 0], xy[:, 1])
-        inv = ~src.transform
-        col = np.floor(inv.a * np.asarray(sx) + inv.b * np.asarray(sy) + inv.c).astype(np.int64)
-        row = np.floor(inv.d * np.asarray(sx) + inv.e * np.asarray(sy) + inv.f).astype(np.int64)
-        out = np.full(len(xy), np.nan)
-        ok = (row >= 0) & (row < src.height) & (col >= 0) & (col < src.width)
-        for k in np.flatnonzero(ok):
-            v = src.read(band, window=rasterio.windows.Window(int(col[k]), int(row[k]), 1, 1), masked=True)
-            if not np.ma.getmaskarray(v)[0, 0] and np.isfinite(float(v.astype(float).filled(np.nan)[0, 0])):
-                out[k] = (float(v[0, 0]) * scale + offset) * unit
-    return out
+    with SourceRaster(dem_path, band=band, z_units=z_units, assume_crs=assume_crs) as src:
+        return src.terrain(xy, crs)

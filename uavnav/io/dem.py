@@ -39,7 +39,6 @@ from rasterio.vrt import WarpedVRT
 from rasterio.warp import reproject
 from rasterio.warp import transform as rio_transform
 from rasterio.windows import Window
-from scipy import ndimage
 
 from uavnav.errors import ConfigError, InputError
 from uavnav.fileio import atomic_path
@@ -458,6 +457,8 @@ def read_dem(path, band: int = 1, assume_crs: str | None = None, z_units: str = 
     if min(z.shape) < 2:
         raise InputError(f"{path}: the DEM must be at least 2x2 cells")
     if not valid.all():
+        from scipy import ndimage  # only for DEMs with holes: keeps scipy out of plan-global's start-up
+
         idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
         z = z[tuple(idx)]
     return Heightfield(z=z, west=t.c, north=t.f, dx=t.a, dy=-t.e, crs=crs,

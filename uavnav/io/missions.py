@@ -29,13 +29,16 @@ import json
 import math
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mav
 
 from uavnav.errors import ConfigError
 from uavnav.fileio import atomic_open, atomic_path
+
+if TYPE_CHECKING:
+    from pymavlink import mavwp
 
 FIRMWARE = {"px4": mav.MAV_AUTOPILOT_PX4, "ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA}
 VEHICLE = {"multirotor": mav.MAV_TYPE_QUADROTOR, "fixedwing": mav.MAV_TYPE_FIXED_WING,
@@ -211,6 +214,8 @@ def write_qgc_plan(dest: str | os.PathLike, path: MissionPath, settings: Mission
 
 def wpl_loader(path: MissionPath, settings: MissionSettings) -> mavwp.MAVWPLoader:
     """The mission in pymavlink's loader: item 0 is home (ground under the start, AMSL)."""
+    from pymavlink import mavwp  # (pulls in mavutil and the v1.0 dialect: only when a .waypoints is written)
+
     wp = mavwp.MAVWPLoader()
     home = mav.MAVLink_mission_item_message(0, 0, 0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 1, 1,
                                             0, 0, 0, 0, float(path.lat[0]), float(path.lon[0]),

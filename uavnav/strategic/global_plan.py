@@ -24,7 +24,7 @@ import rasterio
 from rasterio.warp import transform as warp_transform
 from rasterio.warp import transform_bounds
 
-from uavnav.clearance import leg_clearances, terrain_at
+from uavnav.clearance import SourceRaster
 from uavnav.errors import ConfigError, InputError, NoPathError
 from uavnav.fileio import OutputSet
 from uavnav.geo import as_crs, crs_to_lonlat, crs_to_string
@@ -153,32 +153,37 @@ def _waypoint_indices(route) -> np.ndarray:
     return np.array(out)
 
 
-def _split_off_nodata(route, dem_path, config: GlobalPlanConfig) -> np.ndarray:
+def _split_off_nodata(route, src: SourceRaster) -> np.ndarray:
     """Insert path vertices as waypoints until no leg's track touches a nodata cell.
 
-    Returns, per waypoint of the result, its index among the original waypoints (-1 for an
-    inserted one).
+    A leg that does is split at the path vertex half-way between its ends and both halves are
+    measured again (each round of splits in one batch). Returns, per waypoint of the result, its
+    index among the original waypoints (-1 for an inserted one).
     """
     if route.path_xy is None:
         return np.arange(len(route.xy))
     idx = list(_waypoint_indices(route))
     orig = list(range(len(idx)))
+    todo = list(range(len(idx) - 1))  # legs (idx[i], idx[i + 1]) still to measure
+    stuck = []  # path index of legs on nodata that no split can fix
     inserted = 0
-    i = 0
-    while i < len(idx) - 1:
-        a, b = idx[i], idx[i + 1]
-        (leg,) = leg_clearances(dem_path, route.path_xy[[a, b]], np.zeros(2), route.crs, band=config.band,
-                                z_units=config.z_units, assume_crs=config.assume_crs)
-        if leg.nodata == 0 and not leg.outside:
-            i += 1
-            continue
-        if b - a < 2:
-            x, y = route.path_xy[a]
-            raise NoPathError(f"the planned path passes next to nodata cells of {dem_path} near x={x:.0f}, "
-                              f"y={y:.0f} m ({route.crs}) that no straight leg can avoid")
-        idx.insert(i + 1, (a + b) // 2)
-        orig.insert(i + 1, -1)
-        inserted += 1
+    while todo:
+        a = np.array([idx[i] for i in todo])
+        b = np.array([idx[i + 1] for i in todo])
+        legs = src.segments(route.path_xy[a], route.path_xy[b], np.zeros(len(a)), route.crs)
+        bad = [i for i, lg in zip(todo, legs, strict=True) if lg.nodata or lg.outside]
+        stuck += [idx[i] for i in bad if idx[i + 1] - idx[i] < 2]
+        # split the others from the back, so the positions of the earlier legs stay valid
+        todo = []
+        for i in sorted((i for i in bad if idx[i + 1] - idx[i] >= 2), reverse=True):
+            idx.insert(i + 1, (idx[i] + idx[i + 1]) // 2)
+            orig.insert(i + 1, -1)
+            inserted += 1
+            todo = [i, i + 1] + [t + 1 for t in todo]
+    if stuck:
+        x, y = route.path_xy[min(stuck)]
+        raise NoPathError(f"the planned path passes next to nodata cells of {src.path} near x={x:.0f}, "
+                          f"y={y:.0f} m ({route.crs}) that no straight leg can avoid")
     if inserted:
         route.xy = route.path_xy[idx].copy()
         route.waypoint_props = [route.waypoint_props[k] if k >= 0 else {} for k in orig]
@@ -189,30 +194,33 @@ def secure_route(route, dem_path, config: GlobalPlanConfig) -> RouteSafety:
     """Make every straight leg clear the *source* DEM by ``config.agl``, and say so measured.
 
     The planner computes altitudes on its own (possibly reprojected, resampled) model; here
-    each leg is measured on the raster's own cells (:func:`uavnav.clearance.leg_clearances`):
+    each leg is measured on the raster's own cells (:class:`uavnav.clearance.SourceRaster`):
     legs touching nodata are split at path vertices, and each waypoint is raised to ``agl``
     above the highest source cell of the legs that meet there — never lowered. The route's
     per-waypoint ``terrain_m`` (source cell under the waypoint), ``leg_max_terrain_m`` and
     ``min_clearance_m`` are then the measured values.
     """
     kw = dict(band=config.band, z_units=config.z_units, assume_crs=config.assume_crs)
-    orig = _split_off_nodata(route, dem_path, config)
-    inserted = int(np.sum(orig < 0))
-    n = len(route.xy)
-    # an inserted waypoint gets just the altitude its legs need
-    alt = np.where(orig >= 0, np.asarray(route.alt_amsl, float)[np.maximum(orig, 0)], -np.inf)
-    legs = leg_clearances(dem_path, route.xy, np.zeros(n), route.crs, **kw)
-    leg_max = np.array([lg.max_terrain for lg in legs])
-    need = np.full(n, -np.inf)
-    need[:-1] = leg_max + config.agl
-    need[1:] = np.maximum(need[1:], leg_max + config.agl)
-    new_alt = np.maximum(alt, need)
-    raised = int(np.sum((new_alt > alt + 1e-9) & (orig >= 0)))
-    legs = leg_clearances(dem_path, route.xy, new_alt, route.crs, **kw)
-    if not all(lg.measured for lg in legs) or min(lg.clearance for lg in legs) < config.agl - 1e-6:
-        raise RuntimeError("route clearance could not be established on the source DEM")  # pragma: no cover
-    route.alt_amsl = new_alt
-    ground = terrain_at(dem_path, route.xy, route.crs, **kw)
+    with SourceRaster(dem_path, **kw) as src:
+        orig = _split_off_nodata(route, src)
+        inserted = int(np.sum(orig < 0))
+        n = len(route.xy)
+        # an inserted waypoint gets just the altitude its legs need
+        alt = np.where(orig >= 0, np.asarray(route.alt_amsl, float)[np.maximum(orig, 0)], -np.inf)
+        legs = src.legs(route.xy, np.zeros(n), route.crs)
+        leg_max = np.array([lg.max_terrain for lg in legs])
+        need = np.full(n, -np.inf)
+        need[:-1] = leg_max + config.agl
+        need[1:] = np.maximum(need[1:], leg_max + config.agl)
+        new_alt = np.maximum(alt, need)
+        raised = int(np.sum((new_alt > alt + 1e-9) & (orig >= 0)))
+        # the same cells at the final altitudes (the tracks did not move: their cells are cached)
+        legs = src.legs(route.xy, new_alt, route.crs)
+        if not all(lg.measured for lg in legs) or min(lg.clearance for lg in legs) < config.agl - 1e-6:
+            raise RuntimeError(  # pragma: no cover
+                "route clearance could not be established on the source DEM")
+        route.alt_amsl = new_alt
+        ground = src.terrain(route.xy, route.crs)
     props = route.waypoint_props if len(route.waypoint_props) == n else [{} for _ in range(n)]
     seg = np.hypot(*np.diff(route.xy, axis=0).T)
     for i in range(n):

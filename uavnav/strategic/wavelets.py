@@ -19,8 +19,9 @@ a side; its approximation coefficients ``s_j`` sit on the fine samples ``2**j * 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pywt
 
 from uavnav.strategic._lifting import (
     _analysis_cols,
@@ -29,6 +30,9 @@ from uavnav.strategic._lifting import (
     _synthesis_cols,
     _synthesis_rows,
 )
+
+if TYPE_CHECKING:
+    import pywt
 
 _S2 = np.sqrt(2.0)
 #: Analysis low-pass (13 taps, zero-padded to 14), docs/method.md §1.1.
@@ -42,6 +46,8 @@ REC_HI = (-1.0) ** _K * DEC_LO
 
 def pseudocoiflet44() -> pywt.Wavelet:
     """The pseudocoiflet (4,4) as a ``pywt.Wavelet`` (biorthogonal, 14-tap filter bank)."""
+    import pywt  # the reference transform only (tests, figures): the planner uses _lifting
+
     w = pywt.Wavelet("pseudocoiflet44", filter_bank=[DEC_LO, DEC_HI, REC_LO, REC_HI])
     w.orthogonal = False
     w.biorthogonal = True
@@ -55,6 +61,8 @@ def approximation_pywt(f: np.ndarray, level: int, mode: str = "symmetric") -> np
     """
     if level == 0:
         return np.asarray(f, float).copy()
+    import pywt
+
     w = pseudocoiflet44()
     c = pywt.wavedec2(f, w, mode=mode, level=level)
     c = [c[0]] + [tuple(np.zeros_like(d) for d in dd) for dd in c[1:]]
