@@ -119,6 +119,63 @@ def test_dp_equals_dijkstra(seed):
     assert path_cost(f, 3.0, cells) == pytest.approx(J[start], rel=1e-12)
 
 
+@pytest.mark.parametrize("method", ["dial", "dial, default buckets", "sweeps", "sweeps then dial",
+                                    "wide buckets"])
+def test_every_deterministic_method_equals_dijkstra(method, monkeypatch):
+    """Dial's bucket Dijkstra (one-move buckets: label setting), wider buckets (label correcting),
+    the fast sweeps and the hand-over between them all reach scipy's Dijkstra field, and the
+    warm start of each equals a cold solve after a change."""
+    import uavnav.tactical.solver as solver
+
+    rough, budget, buckets, moves = {
+        "dial": (0.0, 32, 4096, 1), "dial, default buckets": (0.0, 32, 4096, 64),
+        "sweeps": (np.inf, 10**6, 4096, 64), "sweeps then dial": (np.inf, 1, 4096, 64),
+        "wide buckets": (0.0, 32, 2, 64)}[method]
+    monkeypatch.setattr(solver, "_ROUGH_SWEEPS", rough)
+    monkeypatch.setattr(solver, "_SWEEP_BUDGET", budget)
+    monkeypatch.setattr(solver, "_MAX_BUCKETS", buckets)
+    monkeypatch.setattr(solver, "_BUCKET_MOVES", moves)
+    rng = np.random.default_rng(11)
+    shape = (6, 12, 13)
+    f = random_fields(shape, rng)
+    f.rate *= rng.choice([1.0, 30.0], size=shape)  # a wide range of move costs
+    goal = (3, 5, 6)
+    f.node[goal] = 0.3
+    sol = solve(f, 2.0, goal)
+    ref = dijkstra_cost_to_go(f, 2.0, goal)
+    fin = np.isfinite(ref) & (ref > 0)
+    assert np.array_equal(np.isfinite(sol.cost_to_go()), np.isfinite(ref))
+    assert np.max(np.abs(sol.cost_to_go()[fin] - ref[fin]) / ref[fin]) < 1e-12
+    assert sol.converged and bellman_residual(sol) < 1e-9 * np.max(ref[fin])
+    start = tuple(np.argwhere(fin)[0])
+    assert path_cost(f, 2.0, sol.path_from(start)) == pytest.approx(ref[start], rel=1e-12)
+    f2 = CostFields(f.node.copy(), f.rate.copy())
+    box = np.s_[1:4, 3:8, 2:9]
+    f2.node[box] = np.where(rng.uniform(size=f2.node[box].shape) < 0.5, np.inf, 0.1)
+    f2.rate[box] *= rng.uniform(0.3, 3.0, size=f2.rate[box].shape)
+    f2.node[goal] = 0.3
+    ref2 = dijkstra_cost_to_go(f2, 2.0, goal)
+    warm = solve(f2, 2.0, goal, warm=sol, inplace=True, changed_box=box)
+    fin2 = np.isfinite(ref2) & (ref2 > 0)
+    assert np.array_equal(np.isfinite(warm.cost_to_go()), np.isfinite(ref2))
+    assert np.max(np.abs(warm.cost_to_go()[fin2] - ref2[fin2]) / ref2[fin2]) < 1e-12
+
+
+def test_dial_on_a_grid_larger_than_its_first_entry_pool():
+    """~100k queue entries: the bucket queue's entry pool is compacted and grown mid-solve."""
+    rng = np.random.default_rng(12)
+    shape = (24, 60, 60)
+    f = random_fields(shape, rng, frac=0.1)
+    goal = (12, 30, 30)
+    f.node[goal] = 0.0
+    sol = solve(f, 1.0, goal)
+    assert sol.stats["method"] == "dial" and sol.updates > 1 << 16
+    ref = dijkstra_cost_to_go(f, 1.0, goal)
+    fin = np.isfinite(ref) & (ref > 0)
+    assert np.array_equal(np.isfinite(sol.cost_to_go()), np.isfinite(ref))
+    assert np.max(np.abs(sol.cost_to_go()[fin] - ref[fin]) / ref[fin]) < 1e-12
+
+
 def test_bellman_residual_below_tolerance():
     rng = np.random.default_rng(3)
     f = random_fields((4, 8, 8), rng)

@@ -525,9 +525,23 @@ def _dial(J, pol, active, node, rate, offs, hlens, goal, shape, scan, width, nri
                         init[q] = s
                         keys[q] = J[s]
                         q += 1
-    order = np.argsort(keys)
-    init = init[order]
-    keys = keys[order]
+    # feed order: by bucket (a counting sort), memory order within one (FIFO needs no more)
+    if ninit > 0:
+        inv = 1.0 / width
+        kmin = np.int64(keys.min() * inv)
+        nb = np.int64(keys.max() * inv) - kmin + 1
+        count = np.zeros(nb + 1, np.int64)
+        for q in range(ninit):
+            count[np.int64(keys[q] * inv) - kmin + 1] += 1
+        for q in range(nb):
+            count[q + 1] += count[q]
+        order = np.empty(ninit, np.int64)
+        for q in range(ninit):
+            c = np.int64(keys[q] * inv) - kmin
+            order[count[c]] = q
+            count[c] += 1
+        init = init[order]
+        keys = keys[order]
     done = np.zeros(J.size, np.uint8)  # 1 once pushed (and not lowered since)
     head = np.full(nring, -1, np.int64)
     tail = np.full(nring, -1, np.int64)

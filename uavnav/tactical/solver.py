@@ -19,31 +19,36 @@ Problem (a Markov decision problem on the voxel grid of :mod:`uavnav.grid`):
   (uniformly). A commanded move into a forbidden cell is not allowed; a *slip* into a forbidden
   cell (or out of the grid) ends the episode with the terminal ``crash_cost``.
 
-Bellman's equation ``J(s) = min_u sum_s' P(s'|s,u) [c(s,s';u) + alpha J(s')]`` is solved by value
-iteration with Gauss-Seidel sweeps in the 8 alternating orders of (k, i, j) (the fast-sweeping
-scheme), compiled with numba, visiting only cells whose neighbourhood changed:
+Bellman's equation ``J(s) = min_u sum_s' P(s'|s,u) [c(s,s';u) + alpha J(s')]`` is solved in
+push form (a cell whose value dropped relaxes its 26 predecessors) or pull form, compiled with
+numba, visiting only cells whose neighbourhood changed:
 
-* deterministic moves (no slip): sweeps in *push* form — a cell whose value dropped relaxes its
-  26 predecessors — over the bounding box of the active cells, grown in the sweep direction so a
-  front crosses the grid in one sweep. This is an exact label-correcting shortest-path method:
-  it stops when nothing changes, at the exact fixed point (Bellman residual 0; ``tol = 0``).
-  Started from J = +inf except the goal.
-* slip: sweeps in *pull* form (each dirty cell evaluates its 26 expected move costs; slip sums
-  are separable 3x3x3 box sums), started from above (J = crash cost), which converges much
-  faster than climbing up from the deterministic field. Stopping rule (documented residual):
-  every change of a cell's value is accumulated until it exceeds ``tol`` and only then
-  propagated to the neighbours; the solver stops when no cell is dirty. At that point every
-  cell's Bellman residual ``|J(s) - (T J)(s)|`` is at most ``alpha * tol`` (T is a max-norm
-  non-expansion and each neighbour's unpropagated change is <= tol); :func:`bellman_residual`
-  checks it.
+* deterministic moves, alpha = 1 (a shortest-path problem): exact label-setting / correcting
+  methods, started from J = +inf except the goal, that stop when nothing changes, at the exact
+  fixed point (Bellman residual 0 up to rounding; ``tol = 0``). Rough costs (optimal paths that
+  bend at every cell) go to a Dijkstra over a monotone bucket queue (Dial's algorithm, FIFO
+  buckets a few cheapest moves wide); smooth ones first get up to one cycle of Gauss-Seidel
+  sweeps in the 8 alternating orders of (k, i, j) (fast sweeping: over the bounding box of the
+  active cells, grown in the sweep direction so a front crosses the grid in one sweep), and
+  the bucket queue finishes the cells still active. Same field either way (to rounding).
+* deterministic moves, alpha < 1: the push sweeps alone, until nothing changes.
+* slip: Gauss-Seidel sweeps in *pull* form, alternating orders (each dirty cell evaluates its 26
+  expected move costs; slip sums are separable 3x3x3 box sums), started from above (J = crash
+  cost), which converges much faster than climbing up from the deterministic field. Stopping
+  rule (documented residual): every change of a cell's value is accumulated until it exceeds
+  ``tol`` and only then propagated to the neighbours; the solver stops when no cell is dirty. At
+  that point every cell's Bellman residual ``|J(s) - (T J)(s)|`` is at most ``alpha * tol`` (T
+  is a max-norm non-expansion and each neighbour's unpropagated change is <= tol);
+  :func:`bellman_residual` checks it.
 
 The greedy policy (index into :func:`moves`) is stored with the field; the path is read off it.
 
 Warm start (:func:`solve` with ``warm=``, optionally ``inplace=True`` and ``changed_box=``):
 cells whose stored greedy chain crosses a cell whose cost went up are reset (their old value is
 no longer achievable; found by a breadth-first walk of the reversed policy tree), cells next to
-any change are activated, and the sweeps repair only what changed — for a local change a small
-fraction of a cold solve, with exactly the cold solve's field (see ``benchmarks/bench_tactical.py``).
+any change are activated, and the same method as a cold solve repairs only what changed — for
+a local change a small fraction of a cold solve, with exactly the cold solve's field (see
+``benchmarks/bench_tactical.py``).
 """
 
 from __future__ import annotations
@@ -191,23 +196,32 @@ def _offsets(padded_shape) -> np.ndarray:
 
 
 _MAX_BUCKETS = 4096
-# Deterministic alpha = 1: fast sweeps below this cost roughness (see :func:`_roughness`), the
-# bucket Dijkstra above it and after _SWEEP_BUDGET sweeps (both exact; the choice is speed only:
-# measured on 256x256x48 with rates uniform in [1, 1 + a), the sweeps win up to roughness ~0.07,
-# a = 0.2, and need 3-5x the Dijkstra's time at a = 0.5..1; see benchmarks/bench_tactical.py).
+_BUCKET_MOVES = 64
+# Deterministic alpha = 1 (both exact; the choice is speed only, see benchmarks/bench_tactical.py):
+# on smooth costs (roughness below _ROUGH_SWEEPS, see _pad_fields) up to _SWEEP_BUDGET fast
+# sweeps (one cycle of the 8 orders settles most cells when optimal paths are nearly straight)
+# then the bucket queue takes the cells still active; on rough costs the bucket queue alone.
+# Measured on 256x256x48 (rates uniform in [1, 1 + a)) and the pipeline's risk map, in units
+# of MCP's time: a = 0: sweeps alone 0.081, 8 sweeps + queue 0.077, queue alone 0.147;
+# a = 0.2 (roughness 0.06): 0.172, 0.170, 0.190; a = 1 (0.22): 1.06, 0.79, 0.20; risk map
+# (0.03, 75 % forbidden): 0.130, 0.109, 0.126.
 _ROUGH_SWEEPS = 0.07
-_SWEEP_BUDGET = 32
+_SWEEP_BUDGET = 8
 
 
 def _bucket_width(cheapest: float, dearest: float) -> tuple[float, int]:
     """Bucket width and ring size for :func:`_dial` from the cheapest and dearest move (cost units).
 
-    Width: the cheapest move, less a relative 1e-9 so that rounding never puts a successor in
-    its predecessor's bucket (then each cell is final when taken: label setting); only when
-    that would need more than ``_MAX_BUCKETS`` buckets to span one move it is widened (label
-    correcting: a cell may be taken again, same fixed point).
+    ``_BUCKET_MOVES`` cheapest moves wide (at least the cheapest move less a relative 1e-9,
+    so rounding never puts a successor in its predecessor's bucket when the width is one
+    move: pure label setting), and wider when that would need more than ``_MAX_BUCKETS``
+    buckets to span the dearest move. A bucket wider than the cheapest move lets a cell be
+    taken again (label correcting, same fixed point); taken in FIFO order from a bucket of a
+    few dozen moves, cells come out nearly in value order (measured: 1.002 takes per cell on
+    ``--random-costs``, 1.02 with rates spread over 1..60) and neighbouring in memory, which
+    is what makes it 1.4-1.9x faster than the one-move width.
     """
-    width = cheapest * (1.0 - 1e-9)
+    width = cheapest * (1.0 - 1e-9) * _BUCKET_MOVES
     if not np.isfinite(dearest) or dearest <= 0:
         dearest = cheapest
     width = max(width, dearest / _MAX_BUCKETS)
@@ -364,7 +378,7 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         rough = stats.get("roughness", 0.0)
         sweeps, updates, n_left = 0, 0, 1
         if rough < _ROUGH_SWEEPS:
-            # smooth costs: straight-ish optimal paths, which a few fast sweeps settle
+            # smooth costs: nearly straight optimal paths, which a few fast sweeps mostly settle
             sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
                                                    1.0, gflat, pshape_a, min(_SWEEP_BUDGET, int(max_sweeps)),
                                                    0, scan)
