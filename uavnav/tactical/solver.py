@@ -207,6 +207,7 @@ _BUCKET_MOVES = 64
 # (0.03, 75 % forbidden): 0.130, 0.109, 0.126.
 _ROUGH_SWEEPS = 0.07
 _SWEEP_BUDGET = 8
+_SWEEP_STOP = 0.1
 
 
 def _bucket_width(cheapest: float, dearest: float) -> tuple[float, int]:
@@ -379,14 +380,21 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         sweeps, updates, n_left = 0, 0, 1
         if rough < _ROUGH_SWEEPS:
             # smooth costs: nearly straight optimal paths, which a few fast sweeps mostly settle
-            sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
-                                                   1.0, gflat, pshape_a, min(_SWEEP_BUDGET, int(max_sweeps)),
-                                                   0, scan)
+            # one sweep at a time, while a sweep still sets a good part of what the busiest one did
+            # (the bulk of the field); the bucket queue is cheaper for the remaining corrections
+            busiest = 0
+            while n_left and sweeps < min(_SWEEP_BUDGET, int(max_sweeps)):
+                _, u, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens, 1.0,
+                                            gflat, pshape_a, 1, sweeps & 7, scan)
+                sweeps, updates, busiest = sweeps + 1, updates + u, max(busiest, u)
+                if u < _SWEEP_STOP * busiest:
+                    break
+                scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
             stats["method"] = "push sweeps"
             # the sweeps leave active the cells anywhere whose value dropped since they pushed it
             scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
         if n_left:
-            # label setting: Dijkstra over a bucket queue of width <= the cheapest move
+            # Dijkstra over a bucket queue (label correcting within a bucket: see _bucket_width)
             cheapest = mn + (cell if mr >= 0 else cell * np.sqrt(3.0)) * mr
             dearest = max(xn, 0.0) + cell * np.sqrt(3.0) * max(xr, 0.0)
             width, nring = _bucket_width(cheapest, dearest)
