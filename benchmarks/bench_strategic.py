@@ -250,8 +250,13 @@ def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coa
     print(f"MCP_Geometric full resolution ({m['cells']} cells): {m['time_s']:.2f} s, peak RSS "
           f"{m['peak_rss_mb']:.0f} MB (current RSS with the cost grid built, before MCP: "
           f"{m['rss_before_mcp_mb']:.0f} MB)")
-    print(f"(a) time ratio MCP/ours = {m['time_s'] / o['time_s']:.2f}x   memory ratio ours/MCP = "
+    print(f"(a) time ratio MCP/ours = {m['time_s'] / o['time_s']:.2f}x in process; MCP / whole "
+          f"`uavnav plan-global` command = {m['time_s'] / wall:.2f}x (goal >= 10x)   memory ratio ours/MCP = "
           f"{o['peak_rss_mb'] / m['peak_rss_mb']:.3f}")
+    ROWS.append((f"plan-global {label}, whole command vs full-resolution MCP", wall, m["time_s"],
+                 m["time_s"] / wall, ">= 10x"))
+    ROWS.append((f"plan-global {label}, path cost / MCP optimum", m["ours_on_full_grid"], m["optimum"],
+                 m["ours_on_full_grid"] / m["optimum"], "<= 1.01"))
     print(f"(b) our path on the full-res cost grid {m['ours_on_full_grid']:.1f} / MCP optimum "
           f"{m['optimum']:.1f} = {m['ours_on_full_grid'] / m['optimum']:.4f}  (MCP path re-evaluated: "
           f"{m['mcp_path_cost_check']:.1f}; our search's own cost {o['cost']:.1f})")
@@ -265,6 +270,37 @@ def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coa
               f"{abs(c['dijkstra']['cost'] / c['mcp']['cost'] - 1):.1e}, A* "
               f"{abs(c['astar']['cost'] / c['mcp']['cost'] - 1):.1e}; A* expanded {c['astar']['expanded']} "
               f"vs Dijkstra {c['dijkstra']['expanded']}")
+
+
+ROWS: list[tuple[str, float, float, float, str]] = []
+
+
+def small_dems(work: Path) -> None:
+    """Whole-command wall time on small DEMs (goal: under 1 s), best of 3."""
+    from uavnav.io.dem import Dem
+
+    root = Path(__file__).resolve().parents[1]
+    cases = [root / "samples" / "dem.tif"]
+    n = 1000
+    dem = work / f"synthetic_{n}.tif"
+    if not dem.exists():
+        _sub("make_dem_str", str(dem), n)
+    cases.append(dem)
+    for p in cases:
+        if not p.exists():
+            continue
+        with Dem(str(p)) as d:
+            tr, h, w = d.transform, d.height, d.width
+        s = [tr.c + (0.05 * w) * tr.a, tr.f + (0.05 * h) * tr.e]
+        g = [tr.c + (0.95 * w) * tr.a, tr.f + (0.95 * h) * tr.e]
+        from uavnav.geo import crs_to_string
+
+        with Dem(str(p)) as d:
+            crs = crs_to_string(d.crs)
+        out = str(work / f"{p.stem}_small.geojson")
+        wall = min(run_cli_wall(str(p), s, g, out, None, crs) for _ in range(3))
+        print(f"small DEM {p.name} ({w}x{h}): `uavnav plan-global` {wall:.2f} s wall (best of 3; goal < 1 s)")
+        ROWS.append((f"plan-global {p.name} ({w}x{h}), whole command", wall, np.nan, np.nan, "< 1 s"))
 
 
 def main() -> None:
@@ -292,6 +328,7 @@ def main() -> None:
 
         compare(str(dem), (m, n - 1 - m), (n - 1 - m, m), work, f"synthetic{n}_anti",
                 coarse_level=default_level(n, n))
+    small_dems(work)
     if not a.skip_lahonda:
         root = Path(__file__).resolve().parents[2] / "shared" / "data" / "dem" / "lahonda"
         for name, lvl in (("lahonda_srtm3_utm10n_90m.tif", None), ("lahonda_srtm3_utm10n_90m.tif", 2),
@@ -306,6 +343,12 @@ def main() -> None:
                 h, w = d.shape
             compare(str(p), (int(0.3 * h), int(0.25 * w)), (int(0.7 * h), int(0.8 * w)), work,
                     f"{p.stem}_L{lvl}", level=lvl, coarse_level=lvl if lvl else None)
+    print("\n| figure | uavnav | MCP_Geometric | ratio | goal |\n|---|---|---|---|---|")
+    for label, a_, b_, r, g in ROWS:
+        unit = " s" if "cost" not in label else ""
+        peer = f"{b_:.2f}{unit}" if b_ == b_ else "-"
+        ratio = f"{r:.3f}" if r == r else "-"
+        print(f"| {label} | {a_:.2f}{unit} | {peer} | {ratio} | {g} |")
 
 
 if __name__ == "__main__":

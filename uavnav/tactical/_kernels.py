@@ -157,13 +157,15 @@ def _sweeps(J, pol, dirty, acc, node, rate, offs, lens, alpha, tol, goal, shape,
 
 @numba.njit(cache=True)
 def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape, max_sweeps, first_order,
-                 scan):
+                 scan, stop_frac, box):
     """Deterministic Gauss-Seidel sweeps in push form: an active cell relaxes its 26 predecessors.
 
     Forbidden cells (and the padding) hold J = -inf so no relaxation can touch them. Each sweep
     only visits the bounding box of the cells activated by the previous one (a local repair
     stays local). Active cells must lie in ``scan`` = (k0, k1, i0, i1, j0, j1), padded indices,
-    inclusive. Returns (sweeps, updates, n_active).
+    inclusive. Stops early after a sweep that set fewer than ``stop_frac`` times the values the
+    busiest sweep set (0: never). Writes the padded inclusive box of the cells left active into
+    ``box`` (6,). Returns (sweeps, updates, n_active).
     """
     nzp, nyp, nxp = shape[0], shape[1], shape[2]
     sx = nxp
@@ -181,8 +183,10 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
                     j0, j1 = min(j0, j), max(j1, j)
     sweeps = 0
     updates = 0
+    busiest = 0
     order = first_order
     while n_active > 0 and sweeps < max_sweeps:
+        before = updates
         fk, fi, fj = _directions(order)
         nk0, nk1, ni0, ni1, nj0, nj1 = nzp, -1, nyp, -1, nxp, -1
         # The visited box grows in the sweep direction as cells ahead are activated, so a
@@ -234,6 +238,10 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
         k0, k1, i0, i1, j0, j1 = nk0, nk1, ni0, ni1, nj0, nj1
         sweeps += 1
         order = (order + 1) & 7
+        busiest = max(busiest, updates - before)
+        if updates - before < stop_frac * busiest:
+            break
+    box[0], box[1], box[2], box[3], box[4], box[5] = k0, k1, i0, i1, j0, j1
     return sweeps, updates, n_active
 
 

@@ -380,19 +380,14 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         sweeps, updates, n_left = 0, 0, 1
         if rough < _ROUGH_SWEEPS:
             # smooth costs: nearly straight optimal paths, which a few fast sweeps mostly settle
-            # one sweep at a time, while a sweep still sets a good part of what the busiest one did
-            # (the bulk of the field); the bucket queue is cheaper for the remaining corrections
-            busiest = 0
-            while n_left and sweeps < min(_SWEEP_BUDGET, int(max_sweeps)):
-                _, u, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens, 1.0,
-                                            gflat, pshape_a, 1, sweeps & 7, scan)
-                sweeps, updates, busiest = sweeps + 1, updates + u, max(busiest, u)
-                if u < _SWEEP_STOP * busiest:
-                    break
-                scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
+            # while a sweep still sets a good part of what the busiest one did (the bulk of the
+            # field); the bucket queue is cheaper for the remaining corrections
+            left = np.empty(6, np.int64)
+            sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
+                                                   1.0, gflat, pshape_a, min(_SWEEP_BUDGET, int(max_sweeps)),
+                                                   0, scan, _SWEEP_STOP, left)
             stats["method"] = "push sweeps"
-            # the sweeps leave active the cells anywhere whose value dropped since they pushed it
-            scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
+            scan = left  # where the sweeps left cells active
         if n_left:
             # Dijkstra over a bucket queue (label correcting within a bucket: see _bucket_width)
             cheapest = mn + (cell if mr >= 0 else cell * np.sqrt(3.0)) * mr
@@ -406,7 +401,8 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
     else:
         # forbidden cells hold J = -inf: no relaxation can ever improve on it
         sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
-                                               float(alpha), gflat, pshape_a, int(max_sweeps), 0, scan)
+                                               float(alpha), gflat, pshape_a, int(max_sweeps), 0, scan, 0.0,
+                                               np.empty(6, np.int64))
         stats["method"] = "push sweeps"
     elapsed = time.perf_counter() - t0
     return Solution(spec_shape=shape, cell=float(cell), goal=goal, alpha=float(alpha), slip=float(slip),
