@@ -59,8 +59,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uavnav.errors import ConfigError, InputError, NoPathError
+from uavnav.tactical._dial import _dial
 from uavnav.tactical._kernels import (
-    _dial,
     _diff,
     _diff_inplace,
     _invalidate,
