@@ -155,6 +155,16 @@ def _sweeps(J, pol, dirty, acc, node, rate, offs, lens, alpha, tol, goal, shape,
     return sweeps, updates, n_dirty
 
 
+@numba.njit(cache=True, inline="always")
+def _improve(J, pol, t, m, cand, goal):
+    """Push relaxation of cell ``t`` through move ``m`` (from t to the pushing cell): True if it won."""
+    if cand < J[t] and t != goal:
+        J[t] = cand
+        pol[t] = 25 - m
+        return True
+    return False
+
+
 @numba.njit(cache=True)
 def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape, max_sweeps, first_order,
                  scan, stop_frac, box):
@@ -208,10 +218,7 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
                             rs = rate[s]
                             for m in range(26):
                                 t = s + offs[m]
-                                cand = b + hlens[m] * (rs + rate[t])
-                                if cand < J[t] and t != goal:
-                                    J[t] = cand
-                                    pol[t] = 25 - m
+                                if _improve(J, pol, t, m, b + hlens[m] * (rs + rate[t]), goal):
                                     updates += 1
                                     if active[t] == 0:
                                         active[t] = 1
