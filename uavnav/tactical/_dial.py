@@ -6,20 +6,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from uavnav.tactical._kernels import _improve
-
-
-@numba.njit(cache=True, inline="always")
-def _append(cell, slot, e, head, tail, ecell, enext):
-    """Entry ``e`` of the pool holds ``cell`` and goes to the back of bucket list ``slot``."""
-    ecell[e] = cell
-    enext[e] = -1
-    if head[slot] < 0:
-        head[slot] = e
-    else:
-        enext[tail[slot]] = e
-    tail[slot] = e
-
 
 @numba.njit(cache=True)
 def _dial(J, pol, active, node, rate, offs, hlens, goal, shape, scan, width, nring):
@@ -46,11 +32,16 @@ def _dial(J, pol, active, node, rate, offs, hlens, goal, shape, scan, width, nri
     k0, k1 = max(scan[0], 1), min(scan[1], nzp - 2)
     i0, i1 = max(scan[2], 1), min(scan[3], nyp - 2)
     j0, j1 = max(scan[4], 1), min(scan[5], nxp - 2)
-    # (sized for the whole box: untouched pages of np.empty cost nothing)
-    vol = max(k1 - k0 + 1, 0) * max(i1 - i0 + 1, 0) * max(j1 - j0 + 1, 0)
-    init = np.empty(vol, np.int64)
-    keys = np.empty(vol)
-    ninit = 0
+    ninit = 0  # (counted first: the initial cells fill arrays of their exact size)
+    for k in range(k0, k1 + 1):
+        for i in range(i0, i1 + 1):
+            s0 = k * syx + i * nxp + j0
+            for s in range(s0, s0 + j1 - j0 + 1):
+                if active[s] != 0 and abs(J[s]) < np.inf:
+                    ninit += 1
+    init = np.empty(ninit, np.int64)
+    keys = np.empty(ninit)
+    q = 0
     for k in range(k0, k1 + 1):
         for i in range(i0, i1 + 1):
             base = k * syx + i * nxp
@@ -59,11 +50,9 @@ def _dial(J, pol, active, node, rate, offs, hlens, goal, shape, scan, width, nri
                 if active[s] != 0:
                     active[s] = 0
                     if J[s] < np.inf and J[s] > -np.inf:
-                        init[ninit] = s
-                        keys[ninit] = J[s]
-                        ninit += 1
-    init = init[:ninit]
-    keys = keys[:ninit]
+                        init[q] = s
+                        keys[q] = J[s]
+                        q += 1
     # feed order: by bucket (a counting sort), memory order within one (FIFO needs no more)
     if ninit > 0:
         inv = 1.0 / width
@@ -114,7 +103,13 @@ def _dial_run(J, pol, node, rate, offs, hlens, goal, inv, init, keys, done, head
             if ne == cap:
                 full = True
                 break
-            _append(init[p], slot, ne, head, tail, ecell, enext)
+            ecell[ne] = init[p]
+            enext[ne] = -1
+            if head[slot] >= 0:
+                enext[tail[slot]] = ne
+            else:
+                head[slot] = ne
+            tail[slot] = ne
             ne += 1
             queued += 1
             p += 1
@@ -137,7 +132,9 @@ def _dial_run(J, pol, node, rate, offs, hlens, goal, inv, init, keys, done, head
             for m in range(26):
                 t = s + offs[m]
                 cand = b + hlens[m] * (rs + rate[t])
-                if _improve(J, pol, t, m, cand, goal):
+                if cand < J[t] and t != goal:
+                    J[t] = cand
+                    pol[t] = 25 - m
                     updates += 1
                     done[t] = 0
                     bt = np.int64(cand * inv)
@@ -145,7 +142,14 @@ def _dial_run(J, pol, node, rate, offs, hlens, goal, inv, init, keys, done, head
                         bt = cur  # only with a bucket wider than the cheapest move
                     elif bt - cur >= nring:
                         bt = cur + nring - 1  # only with a ring short of the dearest move
-                    _append(t, bt % nring, ne, head, tail, ecell, enext)
+                    st = bt % nring
+                    ecell[ne] = t
+                    enext[ne] = -1
+                    if head[st] < 0:
+                        head[st] = ne
+                    else:
+                        enext[tail[st]] = ne
+                    tail[st] = ne
                     ne += 1
                     queued += 1
         if full:
@@ -176,13 +180,17 @@ def _compact(head, tail, ecell, enext, done, state):
     ne = 0
     for r in range(head.size):
         e = head[r]
-        head[r] = -1
-        tail[r] = -1
+        first = ne
         while e >= 0:
             if done[ecell[e]] == 0:
-                _append(ecell[e], r, ne, head, tail, c2, n2)
+                c2[ne] = ecell[e]
+                n2[ne] = ne + 1
                 ne += 1
             e = enext[e]
+        head[r] = first if ne > first else -1
+        tail[r] = ne - 1 if ne > first else -1
+        if ne > first:
+            n2[ne - 1] = -1
     state[0] = ne
     state[1] = ne
     return c2, n2
