@@ -155,15 +155,27 @@ def _sweeps(J, pol, dirty, acc, node, rate, offs, lens, alpha, tol, goal, shape,
     return sweeps, updates, n_dirty
 
 
+@numba.njit(cache=True, inline="always")
+def _improve(J, pol, t, m, cand, goal):
+    """Push relaxation of cell ``t`` through move ``m`` (from t to the pushing cell): True if it won."""
+    if cand < J[t] and t != goal:
+        J[t] = cand
+        pol[t] = 25 - m
+        return True
+    return False
+
+
 @numba.njit(cache=True)
 def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape, max_sweeps, first_order,
-                 scan):
+                 scan, stop_frac, box):
     """Deterministic Gauss-Seidel sweeps in push form: an active cell relaxes its 26 predecessors.
 
     Forbidden cells (and the padding) hold J = -inf so no relaxation can touch them. Each sweep
     only visits the bounding box of the cells activated by the previous one (a local repair
     stays local). Active cells must lie in ``scan`` = (k0, k1, i0, i1, j0, j1), padded indices,
-    inclusive. Returns (sweeps, updates, n_active).
+    inclusive. Stops early after a sweep that set fewer than ``stop_frac`` times the values the
+    busiest sweep set (0: never). Writes the padded inclusive box of the cells left active into
+    ``box`` (6,). Returns (sweeps, updates, n_active).
     """
     nzp, nyp, nxp = shape[0], shape[1], shape[2]
     sx = nxp
@@ -181,8 +193,10 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
                     j0, j1 = min(j0, j), max(j1, j)
     sweeps = 0
     updates = 0
+    busiest = 0
     order = first_order
     while n_active > 0 and sweeps < max_sweeps:
+        before = updates
         fk, fi, fj = _directions(order)
         nk0, nk1, ni0, ni1, nj0, nj1 = nzp, -1, nyp, -1, nxp, -1
         # The visited box grows in the sweep direction as cells ahead are activated, so a
@@ -204,10 +218,7 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
                             rs = rate[s]
                             for m in range(26):
                                 t = s + offs[m]
-                                cand = b + hlens[m] * (rs + rate[t])
-                                if cand < J[t] and t != goal:
-                                    J[t] = cand
-                                    pol[t] = 25 - m
+                                if _improve(J, pol, t, m, b + hlens[m] * (rs + rate[t]), goal):
                                     updates += 1
                                     if active[t] == 0:
                                         active[t] = 1
@@ -234,6 +245,10 @@ def _push_sweeps(J, pol, active, node, rate, offs, mv, hlens, alpha, goal, shape
         k0, k1, i0, i1, j0, j1 = nk0, nk1, ni0, ni1, nj0, nj1
         sweeps += 1
         order = (order + 1) & 7
+        busiest = max(busiest, updates - before)
+        if updates - before < stop_frac * busiest:
+            break
+    box[0], box[1], box[2], box[3], box[4], box[5] = k0, k1, i0, i1, j0, j1
     return sweeps, updates, n_active
 
 
@@ -362,7 +377,8 @@ def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, 
     """:func:`_diff` without copies: write the new (nz, ny, nx) fields into the old padded ones.
 
     Only the cells inside ``box`` = (k0, k1, i0, i1, j0, j1) (half-open) are compared.
-    Returns (seeds, number changed, min free node, min free rate, any bad value).
+    Returns (seeds, number changed, min free node, min free rate, max free node, max free rate,
+    any bad value), the extremes over the changed cells.
     """
     nz, ny, nx = node.shape
     nyp, nxp = ny + 2, nx + 2
@@ -371,6 +387,8 @@ def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, 
     changed = 0
     mn = np.inf
     mr = np.inf
+    xn = -np.inf
+    xr = -np.inf
     bad = False
     for k in range(box[0], box[1]):
         for i in range(box[2], box[3]):
@@ -390,6 +408,8 @@ def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, 
                 elif a != np.inf:
                     mn = min(mn, a)
                     mr = min(mr, ra)
+                    xn = max(xn, a)
+                    xr = max(xr, ra)
                 rose = a > b or ra > rb
                 if not (rose or a < b or ra < rb):
                     continue
@@ -404,33 +424,70 @@ def _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active, stochastic, 
                     seeds[ns] = s
                     ns += 1
                 _apply_change(s, a, b, J, pol, active, node_p, offs, stochastic, crash)
-    return seeds[:ns], changed, mn, mr, bad
+    return seeds[:ns], changed, mn, mr, xn, xr, bad
 
 
 @numba.njit(cache=True)
-def _pad_fields(node, rate):
-    """Padded flat copies (border forbidden) and (min free node, min free rate, any bad value)."""
+def _pad_fields(node, rate, cell):
+    """Padded flat copies (border forbidden), the cold start value field and field statistics.
+
+    Returns (node_p, rate_p, J0 = -inf where forbidden else +inf, min and max of the free node
+    and rate, roughness (see :func:`_roughness`, from every 4th row), any bad value).
+    """
     nz, ny, nx = node.shape
     nyp, nxp = ny + 2, nx + 2
     n = (nz + 2) * nyp * nxp
     node_p = np.empty(n)
     rate_p = np.empty(n)
-    node_p[:] = np.inf
-    rate_p[:] = 0.0
+    J = np.empty(n)
     mn = np.inf
     mr = np.inf
+    xn = -np.inf
+    xr = -np.inf
+    num = 0.0
+    den = 0.0
     bad = False
-    for k in range(nz):
-        for i in range(ny):
-            base = ((k + 1) * nyp + i + 1) * nxp + 1
+    for kp in range(nz + 2):
+        for ip in range(nyp):
+            base = (kp * nyp + ip) * nxp
+            if kp == 0 or kp == nz + 1 or ip == 0 or ip == ny + 1:
+                for jp in range(nxp):
+                    node_p[base + jp] = np.inf
+                    rate_p[base + jp] = 0.0
+                    J[base + jp] = -np.inf
+                continue
+            k, i = kp - 1, ip - 1
+            node_p[base] = np.inf
+            rate_p[base] = 0.0
+            J[base] = -np.inf
+            node_p[base + nxp - 1] = np.inf
+            rate_p[base + nxp - 1] = 0.0
+            J[base + nxp - 1] = -np.inf
+            sample = (i & 3) == 0
+            qprev = np.inf
             for j in range(nx):
                 a = node[k, i, j]
                 r = rate[k, i, j]
-                node_p[base + j] = a
-                rate_p[base + j] = r
+                s = base + j + 1
+                node_p[s] = a
+                rate_p[s] = r
+                if a == np.inf:
+                    J[s] = -np.inf
+                    qprev = np.inf
+                    continue
+                J[s] = np.inf
                 if np.isnan(a) or a == -np.inf or np.isnan(r):
                     bad = True
-                elif a != np.inf:
-                    mn = min(mn, a)
-                    mr = min(mr, r)
-    return node_p, rate_p, mn, mr, bad
+                    continue
+                mn = min(mn, a)
+                mr = min(mr, r)
+                xn = max(xn, a)
+                xr = max(xr, r)
+                if sample:
+                    q = a + cell * r
+                    if qprev != np.inf:
+                        num += abs(q - qprev)
+                        den += abs(q) + abs(qprev)
+                    qprev = q
+    rough = 2.0 * num / den if den > 0 else 0.0
+    return node_p, rate_p, J, mn, mr, xn, xr, rough, bad

@@ -19,31 +19,36 @@ Problem (a Markov decision problem on the voxel grid of :mod:`uavnav.grid`):
   (uniformly). A commanded move into a forbidden cell is not allowed; a *slip* into a forbidden
   cell (or out of the grid) ends the episode with the terminal ``crash_cost``.
 
-Bellman's equation ``J(s) = min_u sum_s' P(s'|s,u) [c(s,s';u) + alpha J(s')]`` is solved by value
-iteration with Gauss-Seidel sweeps in the 8 alternating orders of (k, i, j) (the fast-sweeping
-scheme), compiled with numba, visiting only cells whose neighbourhood changed:
+Bellman's equation ``J(s) = min_u sum_s' P(s'|s,u) [c(s,s';u) + alpha J(s')]`` is solved in
+push form (a cell whose value dropped relaxes its 26 predecessors) or pull form, compiled with
+numba, visiting only cells whose neighbourhood changed:
 
-* deterministic moves (no slip): sweeps in *push* form — a cell whose value dropped relaxes its
-  26 predecessors — over the bounding box of the active cells, grown in the sweep direction so a
-  front crosses the grid in one sweep. This is an exact label-correcting shortest-path method:
-  it stops when nothing changes, at the exact fixed point (Bellman residual 0; ``tol = 0``).
-  Started from J = +inf except the goal.
-* slip: sweeps in *pull* form (each dirty cell evaluates its 26 expected move costs; slip sums
-  are separable 3x3x3 box sums), started from above (J = crash cost), which converges much
-  faster than climbing up from the deterministic field. Stopping rule (documented residual):
-  every change of a cell's value is accumulated until it exceeds ``tol`` and only then
-  propagated to the neighbours; the solver stops when no cell is dirty. At that point every
-  cell's Bellman residual ``|J(s) - (T J)(s)|`` is at most ``alpha * tol`` (T is a max-norm
-  non-expansion and each neighbour's unpropagated change is <= tol); :func:`bellman_residual`
-  checks it.
+* deterministic moves, alpha = 1 (a shortest-path problem): exact label-setting / correcting
+  methods, started from J = +inf except the goal, that stop when nothing changes, at the exact
+  fixed point (Bellman residual 0 up to rounding; ``tol = 0``). Rough costs (optimal paths that
+  bend at every cell) go to a Dijkstra over a monotone bucket queue (Dial's algorithm, FIFO
+  buckets a few cheapest moves wide); smooth ones first get up to one cycle of Gauss-Seidel
+  sweeps in the 8 alternating orders of (k, i, j) (fast sweeping: over the bounding box of the
+  active cells, grown in the sweep direction so a front crosses the grid in one sweep), and
+  the bucket queue finishes the cells still active. Same field either way (to rounding).
+* deterministic moves, alpha < 1: the push sweeps alone, until nothing changes.
+* slip: Gauss-Seidel sweeps in *pull* form, alternating orders (each dirty cell evaluates its 26
+  expected move costs; slip sums are separable 3x3x3 box sums), started from above (J = crash
+  cost), which converges much faster than climbing up from the deterministic field. Stopping
+  rule (documented residual): every change of a cell's value is accumulated until it exceeds
+  ``tol`` and only then propagated to the neighbours; the solver stops when no cell is dirty. At
+  that point every cell's Bellman residual ``|J(s) - (T J)(s)|`` is at most ``alpha * tol`` (T
+  is a max-norm non-expansion and each neighbour's unpropagated change is <= tol);
+  :func:`bellman_residual` checks it.
 
 The greedy policy (index into :func:`moves`) is stored with the field; the path is read off it.
 
 Warm start (:func:`solve` with ``warm=``, optionally ``inplace=True`` and ``changed_box=``):
 cells whose stored greedy chain crosses a cell whose cost went up are reset (their old value is
 no longer achievable; found by a breadth-first walk of the reversed policy tree), cells next to
-any change are activated, and the sweeps repair only what changed — for a local change a small
-fraction of a cold solve, with exactly the cold solve's field (see ``benchmarks/bench_tactical.py``).
+any change are activated, and the same method as a cold solve repairs only what changed — for
+a local change a small fraction of a cold solve, with exactly the cold solve's field (see
+``benchmarks/bench_tactical.py``).
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uavnav.errors import ConfigError, InputError, NoPathError
+from uavnav.tactical._dial import _dial
 from uavnav.tactical._kernels import (
     _diff,
     _diff_inplace,
@@ -189,6 +195,40 @@ def _offsets(padded_shape) -> np.ndarray:
     return (_MOVES[:, 0] * nyp * nxp + _MOVES[:, 1] * nxp + _MOVES[:, 2]).astype(np.int64)
 
 
+_MAX_BUCKETS = 4096
+_BUCKET_MOVES = 64
+# Deterministic alpha = 1 (both exact; the choice is speed only, see benchmarks/bench_tactical.py):
+# on smooth costs (roughness below _ROUGH_SWEEPS, see _pad_fields) up to _SWEEP_BUDGET fast
+# sweeps (one cycle of the 8 orders settles most cells when optimal paths are nearly straight)
+# then the bucket queue takes the cells still active; on rough costs the bucket queue alone.
+# Measured on 256x256x48 (rates uniform in [1, 1 + a)) and the pipeline's risk map, in units
+# of MCP's time: a = 0: sweeps alone 0.081, 8 sweeps + queue 0.077, queue alone 0.147;
+# a = 0.2 (roughness 0.06): 0.172, 0.170, 0.190; a = 1 (0.22): 1.06, 0.79, 0.20; risk map
+# (0.03, 75 % forbidden): 0.130, 0.109, 0.126.
+_ROUGH_SWEEPS = 0.07
+_SWEEP_BUDGET = 8
+_SWEEP_STOP = 0.1
+
+
+def _bucket_width(cheapest: float, dearest: float) -> tuple[float, int]:
+    """Bucket width and ring size for :func:`_dial` from the cheapest and dearest move (cost units).
+
+    ``_BUCKET_MOVES`` cheapest moves wide (at least the cheapest move less a relative 1e-9,
+    so rounding never puts a successor in its predecessor's bucket when the width is one
+    move: pure label setting), and wider when that would need more than ``_MAX_BUCKETS``
+    buckets to span the dearest move. A bucket wider than the cheapest move lets a cell be
+    taken again (label correcting, same fixed point); taken in FIFO order from a bucket of a
+    few dozen moves, cells come out nearly in value order (measured: 1.002 takes per cell on
+    ``--random-costs``, 1.02 with rates spread over 1..60) and neighbouring in memory, which
+    is what makes it 1.4-1.9x faster than the one-move width.
+    """
+    width = cheapest * (1.0 - 1e-9) * _BUCKET_MOVES
+    if not np.isfinite(dearest) or dearest <= 0:
+        dearest = cheapest
+    width = max(width, dearest / _MAX_BUCKETS)
+    return width, int(dearest / width) + 3
+
+
 def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: float = 0.0,
           crash_cost: float | None = None, tol: float | None = None, max_sweeps: int = 100000,
           warm: Solution | None = None, inplace: bool = False,
@@ -260,15 +300,18 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         else:
             box = np.array([v for sl, n in zip(changed_box, shape, strict=True) for v in sl.indices(n)[:2]],
                            np.int64)
-        seeds, nchanged, mn, mr, bad = _diff_inplace(node, rate, node_p, rate_p, offs, J, pol, active,
-                                                     stochastic, float(crash), box)
+        seeds, nchanged, mn, mr, xn, xr, bad = _diff_inplace(node, rate, node_p, rate_p, offs, J, pol,
+                                                             active, stochastic, float(crash), box)
         # padded, inclusive, one cell of margin: where the diff may have activated cells
         scan = np.array([box[0], box[1] + 1, box[2], box[3] + 1, box[4], box[5] + 1], np.int64)
         # unchanged cells were checked by the previous solve: combine with its minima
+        # (and maxima: bounds on the dearest move, which only size the bucket queue)
         mn = min(mn, warm.stats.get("min_node", mn))
         mr = min(mr, warm.stats.get("min_rate", mr))
+        xn = max(xn, warm.stats.get("max_node", xn))
+        xr = max(xr, warm.stats.get("max_rate", xr))
     else:
-        node_p, rate_p, mn, mr, bad = _pad_fields(node, rate)
+        node_p, rate_p, J0, mn, mr, xn, xr, rough, bad = _pad_fields(node, rate, float(cell))
     if bad:
         raise InputError("cost fields contain NaN or -inf")
     if alpha == 1.0:
@@ -285,7 +328,11 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
     if not (warm is not None and inplace):
         scan = np.array([0, pshape[0], 0, pshape[1], 0, pshape[2]], np.int64)
     reset = 0
-    stats: dict = {"min_node": float(mn), "min_rate": float(mr)}
+    stats: dict = {"min_node": float(mn), "min_rate": float(mr), "max_node": float(xn), "max_rate": float(xr)}
+    if warm is None or not inplace:
+        stats["roughness"] = float(rough)
+    elif "roughness" in warm.stats:
+        stats["roughness"] = warm.stats["roughness"]  # of the field before the (local) change
     if warm is not None:
         if not inplace:
             crash = warm.crash_cost
@@ -300,8 +347,7 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
                                  max(scan[3], rbox[3]), min(scan[4], rbox[4]), max(scan[5], rbox[5])])
         stats["changed_cells"] = int(nchanged)
     else:
-        blocked = np.isposinf(node_p)
-        J = np.where(blocked, -INF, INF)
+        J = J0
         pol = np.full(node_p.size, -1, np.int8)
         crash = INF
         if stochastic:
@@ -312,6 +358,7 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
             crash = float(crash_cost) if crash_cost is not None else max(2.0 * jmax, 10.0 * diag)
             # start from above: value iteration then mostly lowers values, which the sweeps
             # propagate far faster than the slow climb up from the deterministic field
+            blocked = J0 == -INF
             J = np.full(node_p.size, crash)
             J[blocked] = -INF
             pol = det.policy.copy()
@@ -328,10 +375,35 @@ def solve(fields: CostFields, cell: float, goal, *, alpha: float = 1.0, slip: fl
         sweeps, updates, n_left = _sweeps(
             J, pol, active, acc, node_p, rate_p, offs, lens, float(alpha), float(tol), gflat, pshape_a,
             int(max_sweeps), 0, True, float(slip), float(crash), _SLIP_TABLE, _SLIP_COUNT)
+    elif alpha == 1.0:
+        rough = stats.get("roughness", 0.0)
+        sweeps, updates, n_left = 0, 0, 1
+        if rough < _ROUGH_SWEEPS:
+            # smooth costs: nearly straight optimal paths, which a few fast sweeps mostly settle
+            # while a sweep still sets a good part of what the busiest one did (the bulk of the
+            # field); the bucket queue is cheaper for the remaining corrections
+            left = np.empty(6, np.int64)
+            sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
+                                                   1.0, gflat, pshape_a, min(_SWEEP_BUDGET, int(max_sweeps)),
+                                                   0, scan, _SWEEP_STOP, left)
+            stats["method"] = "push sweeps"
+            scan = left  # where the sweeps left cells active
+        if n_left:
+            # Dijkstra over a bucket queue (label correcting within a bucket: see _bucket_width)
+            cheapest = mn + (cell if mr >= 0 else cell * np.sqrt(3.0)) * mr
+            dearest = max(xn, 0.0) + cell * np.sqrt(3.0) * max(xr, 0.0)
+            width, nring = _bucket_width(cheapest, dearest)
+            pops, dial_updates = _dial(J, pol, active, node_p, rate_p, offs, 0.5 * lens, gflat, pshape_a,
+                                       scan, width, nring)
+            sweeps, updates, n_left = sweeps + 1, updates + dial_updates, 0
+            stats["method"] = "dial" if sweeps == 1 else "push sweeps + dial"
+            stats.update(pops=int(pops), bucket_width=float(width), buckets=int(nring))
     else:
         # forbidden cells hold J = -inf: no relaxation can ever improve on it
         sweeps, updates, n_left = _push_sweeps(J, pol, active, node_p, rate_p, offs, _MOVES, 0.5 * lens,
-                                               float(alpha), gflat, pshape_a, int(max_sweeps), 0, scan)
+                                               float(alpha), gflat, pshape_a, int(max_sweeps), 0, scan, 0.0,
+                                               np.empty(6, np.int64))
+        stats["method"] = "push sweeps"
     elapsed = time.perf_counter() - t0
     return Solution(spec_shape=shape, cell=float(cell), goal=goal, alpha=float(alpha), slip=float(slip),
                     crash_cost=float(crash), tol=float(tol), J=J, policy=pol, node=node_p, rate=rate_p,
