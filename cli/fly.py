@@ -120,7 +120,7 @@ Units: metres, seconds; angles in degrees where an option says so.
 @click.option(
     "--max-turn-rate",
     type=click.FloatRange(1, 360),
-    default=math.degrees(D.max_turn_rate),
+    default=round(math.degrees(D.max_turn_rate), 6),
     show_default=True,
     help="Vehicle heading rate limit, degrees/s.",
 )

@@ -187,3 +187,59 @@ def test_fly_the_samples_world_and_route(tmp_path):
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "out" / "fly.json").read_text())
     assert doc["outcome"] == "reached" and doc["collisions"]["occupied_cells_entered"] == 0
+
+
+def test_escape_from_the_margin_opens_seen_cells_but_not_an_obstacles_occluded_inside():
+    from uavnav.grid import GridSpec
+    from uavnav.loop.planning import PlannerView
+    from uavnav.riskmap.map import RiskMap
+    from uavnav.riskmap.model import logit
+
+    spec = GridSpec("EPSG:32610", 0.0, 40.0, 0.0, 2.0, 20, 20, 10)
+    rm = RiskMap(spec, 0.2)
+    # a wall face seen at j = 10 (R = 0.95), its inside at j = 11 never observed; the
+    # vehicle at j = 9, inside the 2-cell margin; the rest of the space seen free
+    rm.observations[:] = 1
+    rm.logodds[:, :, 10] = logit(0.95)
+    rm.observations[:, :, 11] = 0
+    view = PlannerView(rm, margin=2, unknown=0.5)
+    cell = (5, 10, 9)
+    assert view.inflated[cell] > 0.7  # no path out on the inflated map
+    esc = view.escape(cell, threshold=0.7)
+    assert esc[cell] < 0.7
+    assert np.all(esc[5, 10, 7:10] < 0.7)  # back out through the cells seen free
+    assert np.all(esc[4:7, 9:12, 11] == 1.0)  # the unobserved inside next to the face is blocked
+    assert np.all(esc[4:7, 9:12, 10] > 0.7)  # the face itself stays blocked
+    far = (5, 10, 3)
+    assert esc[far] == view.inflated[far]  # the margin holds outside the vehicle's cube
+    # an unobserved cell away from any mapped obstacle is as passable as the planner's unknown
+    rm.observations[5, 10, 7] = 0
+    assert PlannerView(rm, 2, 0.5).escape(cell, 0.7)[5, 10, 7] == 0.5
+
+
+def test_what_stands_on_the_ground_goes_on_up_until_seen_to_end():
+    from uavnav.grid import GridSpec
+    from uavnav.loop.planning import PlannerView
+    from uavnav.riskmap.map import RiskMap
+    from uavnav.riskmap.model import logit
+
+    spec = GridSpec("EPSG:32610", 0.0, 40.0, 0.0, 2.0, 20, 20, 20)
+    ground = np.full((20, 20), 4.0)  # m AMSL: cells k = 0, 1 are terrain
+    rm = RiskMap(spec, 0.2)
+    rm.observations[:10] = 1  # seen up to the flight level, nothing above (the camera's view)
+    rm.logodds[:2] = logit(0.95)  # the terrain, seen
+    rm.logodds[4:10, 10, 10] = logit(0.9)  # the lower part of a wall column, seen
+    rm.logodds[4:10, 5, 5] = logit(0.9)  # another one, seen to end at k = 12
+    rm.observations[10:13, 5, 5] = 1
+    rm.logodds[12, 5, 5] = logit(0.9)
+    view = PlannerView(rm, margin=0, unknown=0.5, ground=ground, threshold=0.7)
+    assert np.all(view.inflated[10:, 10, 10] > 0.85)  # unseen above the wall: the wall
+    assert np.all(view.inflated[10:12, 5, 5] < 0.3)  # seen free above the lower part
+    assert np.all(view.inflated[13:, 5, 5] > 0.85)  # and on up from the upper part
+    assert np.all(view.inflated[10:, 3, 3] == 0.5)  # the terrain is not extruded
+    # the refresh after an update gives the same as a view built from scratch
+    rm.logodds[6:10, 15, 15] = logit(0.9)
+    view.refresh((slice(6, 10), slice(15, 16), slice(15, 16)))
+    fresh = PlannerView(rm, margin=0, unknown=0.5, ground=ground, threshold=0.7)
+    np.testing.assert_allclose(view.inflated, fresh.inflated, rtol=1e-6)  # float32 R vs float64
+    assert np.all(view.inflated[10:, 15, 15] > 0.85)

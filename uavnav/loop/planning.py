@@ -68,36 +68,113 @@ def _grow(box, pad: int, shape) -> tuple[slice, slice, slice]:
 class PlannerView:
     """The posterior R and what the planner sees of it, refreshed inside the frustum's block.
 
-    The planner sees ``max(R, unknown)`` in cells no depth map has observed yet (the
-    camera looks ahead and down, so what lies above the flight level or in the blind spot
-    at the focus of expansion, where forward motion gives no parallax, stays at the low
-    prior; ``unknown`` = 0.5, the uninformed prior, makes it prefer space seen free), and
-    that inflated by ``margin`` cells.
+    What the planner sees of a cell no depth map has observed yet:
+
+    * at least ``unknown`` (the camera looks ahead and down, so what lies above the flight
+      level or in the blind spot at the focus of expansion, where forward motion gives no
+      parallax, stays at the low prior; 0.5, the uninformed prior, makes it prefer space
+      seen free);
+    * above an observed obstacle cell (R > ``threshold``, its bottom at least
+      ``standoff`` above the ground) and below the next cell observed free, at least that
+      cell's R: what stands on the ground goes on up until it is seen to end. A camera
+      that cannot see above its field of view would otherwise offer the unseen upper part
+      of a wall as a way over it.
+
+    That, inflated by ``margin`` cells, is what the planner plans on.
+
+    Parameters
+    ----------
+    riskmap : RiskMap
+    margin : int
+        Cells of the configuration-space inflation.
+    unknown : float
+        R assumed in unobserved cells.
+    ground : (ny, nx) array, optional
+        Terrain per column, m AMSL (None: no extrusion).
+    threshold : float
+        The planner's risk threshold.
+    standoff : float
+        m above the ground an observed cell's bottom must be to be extruded (terrain and
+        what hugs it is not).
     """
 
-    def __init__(self, riskmap: RiskMap, margin: int, unknown: float = 0.5):
+    def __init__(
+        self,
+        riskmap: RiskMap,
+        margin: int,
+        unknown: float = 0.5,
+        *,
+        ground: np.ndarray | None = None,
+        threshold: float = 0.7,
+        standoff: float = 4.0,
+    ):
         self.map = riskmap
         self.margin = int(margin)
         self.unknown = float(unknown)
+        self.threshold = float(threshold)
+        spec = riskmap.spec
+        if ground is None:
+            self._extrudable = None
+        else:
+            z_bottom = spec.z_bottom + spec.cell * np.arange(spec.nz)
+            self._extrudable = z_bottom[:, None, None] >= np.asarray(ground, float)[None] + standoff
         self.risk = riskmap.probability().astype(np.float64)
-        self.inflated = inflate(self._seen(self.risk, riskmap.observations), self.margin)
+        self.inflated = inflate(self._seen((slice(None),) * 3), self.margin)
 
-    def _seen(self, risk: np.ndarray, observations: np.ndarray) -> np.ndarray:
-        return np.where(observations > 0, risk, np.maximum(risk, self.unknown))
+    def _seen(self, box: tuple[slice, slice, slice]) -> np.ndarray:
+        """What the planner sees (before the margin) in ``box``, whose k slice spans whole columns."""
+        risk = self.risk[box]
+        obs = self.map.observations[box] > 0
+        out = np.where(obs, risk, np.maximum(risk, self.unknown))
+        if self._extrudable is None:
+            return out
+        source = obs & (risk > self.threshold) & self._extrudable[box]
+        carry = np.zeros(out.shape[1:])
+        for k in range(out.shape[0]):  # bottom to top: an observed cell starts or ends a carry
+            carry = np.where(obs[k], np.where(source[k], risk[k], 0.0), carry)
+            out[k] = np.maximum(out[k], carry)
+        return out
 
-    def seen(self) -> np.ndarray:
-        """What the planner sees without the margin: R, at least ``unknown`` where unobserved."""
-        return self._seen(self.risk, self.map.observations)
+    def escape(self, cell, threshold: float | None = None) -> np.ndarray:
+        """The inflated map, opened around ``cell`` (k, i, j) so the vehicle can leave the margin.
+
+        When an obstacle seen late puts the vehicle's own cell inside the safety margin, the
+        inflated map has no path out. Inside the cube of ``2 margin + 1`` cells around the
+        vehicle this returns what the planner sees without the margin, except that an
+        unobserved cell touching (26-connected) an observed cell above the threshold is
+        blocked — most often it is the occluded inside of the obstacle; the margin holds
+        everywhere else. The vehicle's own cell gets its R.
+        """
+        thr = self.threshold if threshold is None else float(threshold)
+        out = self.inflated.copy()
+        c = np.asarray(cell, int)
+        shape = out.shape
+        box = tuple(slice(max(int(v) - self.margin, 0), min(int(v) + self.margin + 1, n))
+                    for v, n in zip(c, shape, strict=True))
+        outer = _grow(box, 1, shape)
+        columns = (slice(0, shape[0]), outer[1], outer[2])
+        seen = self._seen(columns)[outer[0]]
+        obs = self.map.observations[outer] > 0
+        touching = maximum_filter(obs & (self.risk[outer] > thr), size=3, mode="constant")
+        opened = np.where(~obs & touching, 1.0, seen)
+        rel = tuple(slice(b.start - o.start, b.stop - o.start) for b, o in zip(box, outer, strict=True))
+        out[box] = opened[rel]
+        out[tuple(c)] = self.risk[tuple(c)]
+        return out
 
     def refresh(self, block: tuple[slice, slice, slice] | None) -> None:
-        """Recompute R and the inflation inside ``block`` (k, i, j slices) after an update."""
+        """Recompute R and the inflation inside ``block`` (k, i, j slices) after an update.
+
+        The extrusion runs up whole columns, so the block's columns are recomputed top to bottom.
+        """
         if block is None:
             return
         shape = self.risk.shape
         self.risk[block] = sigmoid(self.map.logodds[block].astype(np.float64))
-        outer = _grow(block, 2 * self.margin, shape)
-        inner = _grow(block, self.margin, shape)
-        fil = inflate(self._seen(self.risk[outer], self.map.observations[outer]), self.margin)
+        cols = (slice(0, shape[0]), block[1], block[2])
+        outer = _grow(cols, 2 * self.margin, shape)
+        inner = _grow(cols, self.margin, shape)
+        fil = inflate(self._seen(outer), self.margin)
         rel = tuple(slice(i.start - o.start, i.stop - o.start) for i, o in zip(inner, outer, strict=True))
         self.inflated[inner] = fil[rel]
 
@@ -182,16 +259,19 @@ class LoopPlanner:
         """Replan from ``position`` (3,) map frame at time ``t`` s; returns the :class:`Plan`."""
         t0 = time.perf_counter()
         spec = self.spec
-        ev = self.replanner.step(t, self.view.inflated, spec, position)
+        risk = self.view.inflated
+        ev = self.replanner.step(t, risk, spec, position)
         if ev.cells is None:
-            # the vehicle's cell lies inside the margin (an obstacle seen late): get out without it
-            ev = self.replanner.step(t, self.view.seen(), spec, position)
-            ev.note = "no path with the safety margin; planned on R without it" + (
+            # the vehicle's cell lies inside the margin (an obstacle seen late): leave it
+            # without the margin around the vehicle, keeping it beyond
+            risk = self.view.escape(ev.start_cell)
+            ev = self.replanner.step(t, risk, spec, position)
+            ev.note = "no path with the safety margin; leaving it on R without the margin" + (
                 f" ({ev.note})" if ev.note else ""
             )
         path = None
         if ev.cells is not None:
-            path = self._smooth(ev.cells, position)
+            path = self._smooth(ev.cells, position, risk)
             self._path_cells = np.ravel_multi_index(tuple(np.asarray(ev.cells).T), spec.shape)
         else:
             self._path_cells = None
@@ -200,7 +280,7 @@ class LoopPlanner:
         self._t_last = t
         return plan
 
-    def _smooth(self, cells: np.ndarray, position) -> np.ndarray:
+    def _smooth(self, cells: np.ndarray, position, risk: np.ndarray) -> np.ndarray:
         """Shortcut and fillet the cells on the grid around them; the dense path (n, 3)."""
         spec, cfg = self.spec, self.config
         pad = 2 * self.view.margin + 4
@@ -213,7 +293,7 @@ class LoopPlanner:
             node = sol.node.reshape(sol.padded_shape)[1:-1, 1:-1, 1:-1][box]
             rate = sol.rate.reshape(sol.padded_shape)[1:-1, 1:-1, 1:-1][box]
         sm = SafetyMap(
-            self.view.inflated[box], sub, cfg.risk_threshold, self.ground[box[1], box[2]], node, rate
+            risk[box], sub, cfg.risk_threshold, self.ground[box[1], box[2]], node, rate
         )
         pts = spec.index_to_world(cells)
         if len(pts) < 2:

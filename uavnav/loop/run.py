@@ -114,8 +114,9 @@ def run_loop(
     ms = (max(ms[0], MOTION_SIGMA_FLOOR[0]), max(ms[1], MOTION_SIGMA_FLOOR[1]))
     cam, origin, T_bc = fw.camera, fw.origin, fw.T_base_cam
     pipe = DepthPipeline.live(cam, origin, ms, depth_min=config.depth_min)
-    view = PlannerView(rm, config.margin_cells, config.unknown_risk)
     ground = np.where(np.isfinite(sink.ground), sink.ground, ground_from_prior(rm.prior, spec))
+    view = PlannerView(rm, config.margin_cells, config.unknown_risk, ground=ground,
+                       threshold=config.risk_threshold)
     lcfg = LocalPlanConfig(
         risk_threshold=config.risk_threshold,
         k_r=config.k_r,
