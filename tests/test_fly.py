@@ -214,7 +214,7 @@ def test_escape_from_the_margin_opens_seen_cells_but_not_an_obstacles_occluded_i
     assert esc[far] == view.inflated[far]  # the margin holds outside the vehicle's cube
     # an unobserved cell away from any mapped obstacle is as passable as the planner's unknown
     rm.observations[5, 10, 7] = 0
-    assert PlannerView(rm, 2, 0.5).escape(cell, 0.7)[5, 10, 7] == 0.5
+    assert PlannerView(rm, 2, 0.5).escape(cell, threshold=0.7)[5, 10, 7] == 0.5
 
 
 def test_what_stands_on_the_ground_goes_on_up_until_seen_to_end():

@@ -135,19 +135,22 @@ class PlannerView:
             out[k] = np.maximum(out[k], carry)
         return out
 
-    def escape(self, cell, threshold: float | None = None) -> np.ndarray:
-        """The inflated map, opened around ``cell`` (k, i, j) so the vehicle can leave the margin.
+    def escape(self, *cells, threshold: float | None = None) -> np.ndarray:
+        """The inflated map, opened around ``cells`` (k, i, j each) to leave or reach the margin.
 
-        When an obstacle seen late puts the vehicle's own cell inside the safety margin, the
-        inflated map has no path out. Inside the cube of ``2 margin + 1`` cells around the
-        vehicle this returns what the planner sees without the margin, except that an
-        unobserved cell touching (26-connected) an observed cell above the threshold is
-        blocked — most often it is the occluded inside of the obstacle; the margin holds
-        everywhere else. The vehicle's own cell gets its R.
+        When an obstacle seen late puts the vehicle's own cell (or the leg's goal) inside the
+        safety margin, the inflated map has no path out (in). Inside the cube of
+        ``2 margin + 1`` cells around each of ``cells`` this returns what the planner sees
+        without the margin, except that an unobserved cell touching (26-connected) an
+        observed cell above the threshold is blocked — most often it is the occluded inside
+        of the obstacle; the margin holds everywhere else. The cells themselves get their R.
         """
-        thr = self.threshold if threshold is None else float(threshold)
         out = self.inflated.copy()
-        c = np.asarray(cell, int)
+        for cell in cells:
+            self._open(out, np.asarray(cell, int), self.threshold if threshold is None else float(threshold))
+        return out
+
+    def _open(self, out: np.ndarray, c: np.ndarray, thr: float) -> None:
         shape = out.shape
         box = tuple(slice(max(int(v) - self.margin, 0), min(int(v) + self.margin + 1, n))
                     for v, n in zip(c, shape, strict=True))
@@ -160,7 +163,6 @@ class PlannerView:
         rel = tuple(slice(b.start - o.start, b.stop - o.start) for b, o in zip(box, outer, strict=True))
         out[box] = opened[rel]
         out[tuple(c)] = self.risk[tuple(c)]
-        return out
 
     def refresh(self, block: tuple[slice, slice, slice] | None) -> None:
         """Recompute R and the inflation inside ``block`` (k, i, j slices) after an update.
@@ -234,6 +236,7 @@ class LoopPlanner:
         self.replan_every = float(replan_every)
         self.plans: list[Plan] = []
         self._path_cells: np.ndarray | None = None  # flat indices of the path's cells
+        self._path_opened = np.zeros(0, bool)  # which of them were inside the margin when planned
         self._t_last: float | None = None
 
     @property
@@ -249,7 +252,12 @@ class LoopPlanner:
             kij = np.array(np.unravel_index(self._path_cells, self.spec.shape)).T
             ahead = np.linalg.norm(self.spec.index_to_world(kij) - np.asarray(position), axis=1)
             near = np.argmin(ahead)
-            if np.any(self.view.inflated.ravel()[self._path_cells[near:]] > self.config.risk_threshold):
+            ahead_cells = self._path_cells[near:]
+            # cells planned through the opened margin (escape) count when R itself crosses
+            opened = self._path_opened[near:]
+            risk, inflated = self.view.risk.ravel(), self.view.inflated.ravel()
+            seen = np.where(opened, risk[ahead_cells], inflated[ahead_cells])
+            if np.any(seen > self.config.risk_threshold):
                 return "map"
         if t - self._t_last >= self.replan_every:
             return "timer"
@@ -264,15 +272,17 @@ class LoopPlanner:
         if ev.cells is None:
             # the vehicle's cell lies inside the margin (an obstacle seen late): leave it
             # without the margin around the vehicle, keeping it beyond
-            risk = self.view.escape(ev.start_cell)
+            goal = self.replanner.legs[self.replanner.current].goal_cell
+            risk = self.view.escape(ev.start_cell, goal)
             ev = self.replanner.step(t, risk, spec, position)
-            ev.note = "no path with the safety margin; leaving it on R without the margin" + (
+            ev.note = "no path with the safety margin; R without it around the vehicle and the goal" + (
                 f" ({ev.note})" if ev.note else ""
             )
         path = None
         if ev.cells is not None:
             path = self._smooth(ev.cells, position, risk)
             self._path_cells = np.ravel_multi_index(tuple(np.asarray(ev.cells).T), spec.shape)
+            self._path_opened = self.view.inflated.ravel()[self._path_cells] > self.config.risk_threshold
         else:
             self._path_cells = None
         plan = Plan(t, trigger, ev, path, time.perf_counter() - t0)
