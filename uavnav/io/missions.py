@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mav
 
 from uavnav.errors import ConfigError
 from uavnav.fileio import atomic_open, atomic_path
@@ -43,15 +42,38 @@ from uavnav.fileio import atomic_open, atomic_path
 if TYPE_CHECKING:
     from pymavlink import mavwp
 
-FIRMWARE = {"px4": mav.MAV_AUTOPILOT_PX4, "ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA}
-VEHICLE = {"multirotor": mav.MAV_TYPE_QUADROTOR, "fixedwing": mav.MAV_TYPE_FIXED_WING,
-           "vtol": mav.MAV_TYPE_VTOL_QUADROTOR}
+# names accepted; their MAVLink numbers come from the dialect (:func:`_mav`) when a file is written
+FIRMWARE = ("px4", "ardupilot")
+VEHICLE = ("multirotor", "fixedwing", "vtol")
 # QGroundControl's AltitudeMode values (QGroundControlQmlGlobal::AltMode)
 QGC_ALT_MODE = {"relative": 1, "amsl": 2, "terrain": 3}
-FRAME = {"amsl": mav.MAV_FRAME_GLOBAL, "relative": mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-         "terrain": mav.MAV_FRAME_GLOBAL}
 ENDS = ("rtl", "land", "loiter")
 TAKEOFF_PITCH_DEG = 15.0  # fixed-wing minimum takeoff pitch (param 1 of NAV_TAKEOFF)
+
+
+def _mav():
+    """pymavlink's ``common`` dialect, imported when a mission is built (a command that writes
+    no mission file does not pay the ~0.1 s of its import)."""
+    from pymavlink.dialects.v20 import common
+
+    return common
+
+
+def _firmware_id(name: str) -> int:
+    mav = _mav()
+    return {"px4": mav.MAV_AUTOPILOT_PX4, "ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA}[name]
+
+
+def _vehicle_id(name: str) -> int:
+    mav = _mav()
+    return {"multirotor": mav.MAV_TYPE_QUADROTOR, "fixedwing": mav.MAV_TYPE_FIXED_WING,
+            "vtol": mav.MAV_TYPE_VTOL_QUADROTOR}[name]
+
+
+def _frame_id(altitude_frame: str) -> int:
+    mav = _mav()
+    return {"amsl": mav.MAV_FRAME_GLOBAL, "relative": mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            "terrain": mav.MAV_FRAME_GLOBAL}[altitude_frame]
 
 
 @dataclass(frozen=True)
@@ -133,8 +155,9 @@ def mission_items(path: MissionPath, settings: MissionSettings) -> list[MissionI
     lon, lat, alt = (np.asarray(v, float) for v in (path.lon, path.lat, path.alt_amsl))
     if len(lon) < 1:
         raise ConfigError("waypoints", "a mission needs at least one waypoint")
+    mav = _mav()
     f = settings.altitude_frame
-    frame = FRAME[f]
+    frame = _frame_id(f)
     vtol = settings.vehicle == "vtol"
     nan = float("nan")
     items = []
@@ -220,6 +243,7 @@ def qgc_plan(path: MissionPath, settings: MissionSettings, fence: np.ndarray | N
 
     ``fence`` (K, 2), WGS 84 lon/lat degrees (:func:`corridor_fence`): the plan's inclusion geofence.
     """
+    mav = _mav()
     items = []
     for seq, it in enumerate(mission_items(path, settings), start=1):
         p = list(it.params)
@@ -243,13 +267,13 @@ def qgc_plan(path: MissionPath, settings: MissionSettings, fence: np.ndarray | N
         "groundStation": "QGroundControl",
         "mission": {
             "cruiseSpeed": float(settings.cruise_speed),
-            "firmwareType": FIRMWARE[settings.firmware],
+            "firmwareType": _firmware_id(settings.firmware),
             "globalPlanAltitudeMode": QGC_ALT_MODE[settings.altitude_frame],
             "hoverSpeed": hover,
             "items": items,
             "plannedHomePosition": [round(float(path.lat[0]), 8), round(float(path.lon[0]), 8),
                                     round(float(path.home_amsl), 2)],
-            "vehicleType": VEHICLE[settings.vehicle],
+            "vehicleType": _vehicle_id(settings.vehicle),
             "version": 2,
         },
         "rallyPoints": {"points": [], "version": 2},
@@ -270,6 +294,7 @@ def wpl_loader(path: MissionPath, settings: MissionSettings) -> mavwp.MAVWPLoade
     """The mission in pymavlink's loader: item 0 is home (ground under the start, AMSL)."""
     from pymavlink import mavwp  # (pulls in mavutil and the v1.0 dialect: only when a .waypoints is written)
 
+    mav = _mav()
     wp = mavwp.MAVWPLoader()
     home = mav.MAVLink_mission_item_message(0, 0, 0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 1, 1,
                                             0, 0, 0, 0, float(path.lat[0]), float(path.lon[0]),

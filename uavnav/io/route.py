@@ -164,11 +164,28 @@ def feature_collection(crs: str, features: list[dict], props: dict) -> dict:
             "features": features}
 
 
+def geojson_text(doc: dict) -> str:
+    """The JSON text of a GeoJSON dict: one top-level member per line, indent 1, and each
+    feature of a ``features`` list on a line of its own (final newline).
+
+    Members are encoded by the json module's C encoder (an indented dump goes through its
+    pure-Python encoder: seconds for a route with thousands of path vertices).
+    """
+    lines = []
+    for key, value in doc.items():
+        if key == "features" and isinstance(value, list):
+            body = ",\n".join("  " + json.dumps(f) for f in value)
+            lines.append(f" {json.dumps(key)}: [\n{body}\n ]" if value else f" {json.dumps(key)}: []")
+        else:
+            lines.append(f" {json.dumps(key)}: {json.dumps(value)}")
+    return "{\n" + ",\n".join(lines) + "\n}\n"
+
+
 def write_geojson(path: str | os.PathLike, doc: dict) -> None:
-    """Write a GeoJSON dict atomically (indent 1, final newline)."""
+    """Write a GeoJSON dict atomically (:func:`geojson_text`)."""
+    text = geojson_text(doc)
     with atomic_open(path, "w") as fh:
-        json.dump(doc, fh, indent=1)
-        fh.write("\n")
+        fh.write(text)
 
 
 def load_geojson(path: str | os.PathLike, what: str) -> dict:

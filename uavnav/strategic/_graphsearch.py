@@ -1,114 +1,89 @@
-"""Numba kernels behind :mod:`uavnav.strategic.graphsearch`: the dense 8-neighbour table and
-Dijkstra / A* with an indexed binary heap."""
+"""Array kernels behind :mod:`uavnav.strategic.graphsearch`: the dense 8-neighbour table and an
+exact Dijkstra / A* that settles a whole bucket of nodes per numpy step.
+
+The search is label-correcting over buckets of key width ``delta`` (the smallest edge weight):
+each step takes every open node whose key (``dist``, plus the heuristic for A*) is within
+``delta`` of the smallest open key and relaxes all their edges at once. A node whose distance
+later improves is opened again, and the search stops when no open key is below the goal's
+distance (or a given upper bound), so the result is the exact shortest path, as with a
+binary heap, in a number of numpy steps of the order of the path's length in cells instead of
+one Python step per node. With ``delta`` the smallest edge weight and no heuristic every node
+of a bucket is final when it is expanded (Dial's buckets): plain Dijkstra, each node once.
+"""
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True)
-def _dense_nbr(valid, offsets):
+def _dense_nbr(valid: np.ndarray, offsets: np.ndarray):
+    """(rows, cols, nbr) of the True cells of ``valid`` (H, W), row-major; nbr (K, 8) int32
+    indices of the neighbour at each offset, -1 where it is outside or not valid."""
     h, w = valid.shape
     idx = np.full((h + 2, w + 2), -1, np.int32)
-    n = 0
-    for r in range(h):
-        for c in range(w):
-            if valid[r, c]:
-                idx[r + 1, c + 1] = n
-                n += 1
-    rows = np.empty(n, np.int64)
-    cols = np.empty(n, np.int64)
-    nbr = np.empty((n, 8), np.int32)
-    i = 0
-    for r in range(h):
-        for c in range(w):
-            if valid[r, c]:
-                rows[i] = r
-                cols[i] = c
-                for k in range(8):
-                    nbr[i, k] = idx[r + 1 + offsets[k, 0], c + 1 + offsets[k, 1]]
-                i += 1
-    return rows, cols, nbr
+    rows, cols = np.nonzero(valid)
+    inner = idx[1:-1, 1:-1]
+    inner[valid] = np.arange(len(rows), dtype=np.int32)
+    nbr = np.empty((len(rows), 8), np.int32)
+    for k, (dr, dc) in enumerate(offsets):
+        nbr[:, k] = idx[1 + dr:h + 1 + dr, 1 + dc:w + 1 + dc][valid]  # the shifted index grid
+    return rows.astype(np.int64), cols.astype(np.int64), nbr
 
 
-@nb.njit(cache=True, inline="always")
-def _swap(hk, hv, pos, a, b):
-    """Exchange heap slots ``a`` and ``b`` (keys, values and the values' slot index)."""
-    hk[a], hk[b] = hk[b], hk[a]
-    hv[a], hv[b] = hv[b], hv[a]
-    pos[hv[a]] = a
-    pos[hv[b]] = b
+def _search(nbr, w, px, py, rate, start, goal, bound=np.inf):
+    """Exact least-cost path from ``start`` to ``goal``: ``(cost, pred, expanded)``.
 
-
-@nb.njit(cache=True, inline="always")
-def _sift_up(hk, hv, pos, i):
-    while i > 0:
-        p = (i - 1) >> 1
-        if hk[p] <= hk[i]:
-            break
-        _swap(hk, hv, pos, p, i)
-        i = p
-
-
-@nb.njit(cache=True, inline="always")
-def _sift_down(hk, hv, pos, i, n):
-    while True:
-        a = 2 * i + 1
-        if a >= n:
-            break
-        b = a + 1
-        m = a if (b >= n or hk[a] <= hk[b]) else b
-        if hk[i] <= hk[m]:
-            break
-        _swap(hk, hv, pos, m, i)
-        i = m
-
-
-@nb.njit(cache=True)
-def _search(nbr, w, px, py, rate, start, goal):
-    """Dijkstra / A* with an indexed binary heap (decrease-key): O(K) memory."""
-    k_nodes = nbr.shape[0]
-    dist = np.full(k_nodes, np.inf)
-    pred = np.full(k_nodes, -1, np.int32)
-    pos = np.full(k_nodes, -1, np.int32)  # heap slot, -1 = never queued, -2 = closed
-    hk = np.empty(k_nodes, np.float64)
-    hv = np.empty(k_nodes, np.int32)
-    gx, gy = px[goal], py[goal]
+    ``nbr`` (K, 8) neighbour indices (-1: none), ``w`` (K, 8) non-negative edge weights,
+    ``px``/``py`` (K,) node positions (m) and ``rate`` the admissible cost per metre of the
+    straight-line heuristic (0: Dijkstra). ``bound``: a known upper bound of the cost (e.g. a
+    feasible path's): nodes that cannot beat it are never opened. ``cost`` is inf when the
+    goal cannot be reached (below ``bound``); ``pred`` the predecessor of every reached node.
+    """
+    k = nbr.shape[0]
+    nb = np.where(nbr < 0, k, nbr).astype(np.int64)  # node k: a sentinel that never improves
+    dist = np.full(k + 1, np.inf)
+    dist[k] = -np.inf
+    pred = np.full(k, -1, np.int32)
+    h = np.zeros(k + 1)
+    if rate > 0:
+        h[:k] = rate * np.hypot(px - px[goal], py - py[goal])
+    finite = w[(nbr >= 0) & np.isfinite(w)]
+    delta = float(finite.min()) if finite.size else 0.0
+    ub0 = float(bound) * (1.0 + 1e-9) + 1e-9 if np.isfinite(bound) else np.inf
+    in_open = np.zeros(k + 1, bool)
+    stamp = np.zeros(k + 1, np.int64)
     dist[start] = 0.0
-    hk[0] = rate * np.hypot(px[start] - gx, py[start] - gy)
-    hv[0] = start
-    pos[start] = 0
-    n = 1
-    nexp = 0
-    while n > 0:
-        u = hv[0]
-        n -= 1
-        if n > 0:
-            hk[0] = hk[n]
-            hv[0] = hv[n]
-            pos[hv[0]] = 0
-            _sift_down(hk, hv, pos, 0, n)
-        pos[u] = -2
-        nexp += 1
-        if u == goal:
-            break
-        du = dist[u]
-        for k in range(8):
-            v = nbr[u, k]
-            if v < 0 or pos[v] == -2:
-                continue
-            nd = du + w[u, k]
-            if nd < dist[v]:
-                dist[v] = nd
-                pred[v] = u
-                key = nd + rate * np.hypot(px[v] - gx, py[v] - gy)
-                i = pos[v]
-                if i < 0:
-                    i = n
-                    n += 1
-                hk[i] = key
-                hv[i] = v
-                pos[v] = i
-                _sift_up(hk, hv, pos, i)
-    return dist[goal], pred, nexp
+    open_ = np.array([start], np.int64)
+    in_open[start] = True
+    expanded = 0
+    while open_.size:
+        key = dist[open_] + h[open_]
+        kmin = float(key.min())
+        ub = min(ub0, dist[goal])
+        if kmin >= ub:
+            break  # no open node leads to a cheaper path to the goal
+        sel = (key <= kmin + delta) & (key < ub)
+        s = open_[sel]
+        open_ = open_[~sel]
+        in_open[s] = False
+        expanded += s.size
+        t = nb[s]
+        c = dist[s][:, None] + w[s]
+        better = c < dist[t]
+        better &= c + h[t] < ub
+        if not better.any():
+            continue
+        src = np.broadcast_to(s[:, None], t.shape)[better]
+        t, c = t[better], c[better]
+        np.minimum.at(dist, t, c)
+        won = c == dist[t]
+        t, src = t[won], src[won]
+        pred[t] = src
+        new = t[~in_open[t]]
+        if new.size > 1:  # equal costs from two sources: open the node once
+            i = np.arange(new.size)
+            stamp[new] = i
+            new = new[stamp[new] == i]
+        in_open[new] = True
+        open_ = np.concatenate([open_, new])
+    return float(dist[goal]), pred, expanded

@@ -1,4 +1,4 @@
-"""Exact shortest paths on 8-connected grids: Dijkstra and A* in numba.
+"""Exact shortest paths on 8-connected grids: Dijkstra and A* (bucketed, in numpy).
 
 A grid graph is a set of cells (row, col) of one level (any subset: a whole masked
 grid or a corridor); every cell is linked to the cells of the set among its 8
@@ -89,7 +89,8 @@ class SearchResult:
 
 
 def shortest_path(graph: GridGraph, w: np.ndarray, start: int, goal: int, algorithm: str = "astar",
-                  dx: float = 1.0, dy: float = 1.0, rate: float = 0.0) -> SearchResult:
+                  dx: float = 1.0, dy: float = 1.0, rate: float = 0.0,
+                  bound: float = np.inf) -> SearchResult:
     """Exact least-cost path from node ``start`` to node ``goal``.
 
     Parameters
@@ -102,6 +103,9 @@ def shortest_path(graph: GridGraph, w: np.ndarray, start: int, goal: int, algori
         Cell size (metres) east and north, for the A* heuristic.
     rate : float
         Lower bound of the edge cost per metre of planar length (0 -> Dijkstra).
+    bound : float
+        A known upper bound of the least cost (e.g. a feasible path's): nodes that cannot
+        beat it are not explored. The path found is still the least-cost one.
 
     Raises
     ------
@@ -115,7 +119,10 @@ def shortest_path(graph: GridGraph, w: np.ndarray, start: int, goal: int, algori
     px = graph.cols.astype(np.float64) * dx
     py = graph.rows.astype(np.float64) * dy
     cost, pred, nexp = _search(graph.nbr, np.ascontiguousarray(w, np.float64), px, py, float(rate),
-                               int(start), int(goal))
+                               int(start), int(goal), float(bound))
+    if not np.isfinite(cost) and np.isfinite(bound):  # bound below the true cost: search without it
+        cost, pred, nexp = _search(graph.nbr, np.ascontiguousarray(w, np.float64), px, py, float(rate),
+                                   int(start), int(goal))
     if not np.isfinite(cost):
         raise NoPathError("no path between start and goal (blocked by nodata or the corridor)")
     nodes = [goal]

@@ -8,10 +8,11 @@ custom :class:`pywt.Wavelet` from the coefficients in docs/method.md §1.1, for 
 The planner needs, per level ``j``, the approximation ``P_j f`` of the DEM ``f`` (all
 details finer than ``j`` set to zero) and the approximation error ``f - P_j f``, over
 windows of rasters of tens of thousands of cells a side. For that speed the same wavelet
-is also implemented by its lifting scheme (predict taps (-1, 9, 9, -1)/16, update taps
-(-1, 9, 9, -1)/32; the "Deslauriers-Dubuc (13,7)" filter), in numba. Both give the same
-``P_j f`` away from the array borders (tests pin this); at the borders the lifting code
-mirrors the signal about the first/last sample.
+is also computed as its lifting scheme's equivalent filters (predict taps (-1, 9, 9, -1)/16,
+update taps (-1, 9, 9, -1)/32, the "Deslauriers-Dubuc (13,7)" filter: a 13-tap analysis
+low-pass, a 7-tap interpolating synthesis) with OpenCV (:mod:`uavnav.strategic._lifting`).
+Both give the same ``P_j f`` away from the array borders (tests pin this); at the borders the
+fast path works on the signal mirrored about its first/last sample.
 
 Arrays are (rows, cols); heights in metres. Level ``j`` has cells of ``2**j`` fine cells
 a side; its approximation coefficients ``s_j`` sit on the fine samples ``2**j * k``.
@@ -23,13 +24,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from uavnav.strategic._lifting import (
-    _analysis_cols,
-    _analysis_rows,
-    _block_stats,
-    _synthesis_cols,
-    _synthesis_rows,
-)
+from uavnav.strategic import _lifting
+from uavnav.strategic._lifting import _block_stats
 
 if TYPE_CHECKING:
     import pywt
@@ -46,7 +42,7 @@ REC_HI = (-1.0) ** _K * DEC_LO
 
 def pseudocoiflet44() -> pywt.Wavelet:
     """The pseudocoiflet (4,4) as a ``pywt.Wavelet`` (biorthogonal, 14-tap filter bank)."""
-    import pywt  # the reference transform only (tests, figures): the planner uses _lifting
+    import pywt  # the reference transform only (tests, figures): the planner uses _lifting's filters
 
     w = pywt.Wavelet("pseudocoiflet44", filter_bank=[DEC_LO, DEC_HI, REC_LO, REC_HI])
     w.orthogonal = False
@@ -72,12 +68,12 @@ def approximation_pywt(f: np.ndarray, level: int, mode: str = "symmetric") -> np
 
 def analysis2d(f: np.ndarray) -> np.ndarray:
     """One 2D analysis level (rows then columns): (H, W) -> s (ceil(H/2), ceil(W/2))."""
-    return _analysis_cols(_analysis_rows(np.ascontiguousarray(f, np.float32)))
+    return _lifting.analysis2d(f)
 
 
 def synthesis2d(s: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """One 2D synthesis level with zero details: s -> (H, W) = ``shape``."""
-    return _synthesis_rows(_synthesis_cols(np.ascontiguousarray(s, np.float32), shape[0]), shape[1])
+    return _lifting.synthesis2d(s, shape)
 
 
 def approximations(f: np.ndarray, level: int) -> list[np.ndarray]:
