@@ -13,6 +13,10 @@ memory (``ru_maxrss``, whole process, interpreter and imports included) is its o
 * ``mcp``: ``MCP_Geometric`` (8-connected, ``sampling`` = cell size) on the full-resolution
   per-cell cost ``C = a1 + a2 e/e_ref + a3 q`` of the same objective (built beforehand, not
   timed: MCP needs the whole cost grid in memory, which is part of its peak).
+* ``uavnav plan-global`` as a whole command: wall time of a fresh process (interpreter start,
+  imports, DEM read, planning, clearance on the source DEM, files written), after one untimed
+  run, with Python's bytecode cache on as for an installed package (:func:`_cli_env`); the
+  small DEMs take the best of 3 runs.
 * ``coarse``: on the coarse grid alone, our Dijkstra and A* against MCP_Geometric on the
   same cell costs: costs must agree exactly, times are compared.
 
@@ -112,7 +116,17 @@ def run_ours(dem: str, start: list, goal: list, out: str, level: int | None, crs
             "t_refine": plan.stats["time_refine_s"], "waypoints": plan.stats["waypoints"]}
 
 
-def run_cli_wall(dem: str, start: list, goal: list, out: str, level: int | None, crs: str) -> float:
+def _cli_env(work: Path) -> dict:
+    """The environment of a user's ``uavnav``: Python's bytecode cache on (an installed package's
+    modules are compiled once, by pip; a ``PYTHONDONTWRITEBYTECODE`` of the calling shell would
+    make every run recompile them), kept under ``work`` so the source tree stays clean."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
+    return env
+
+
+def run_cli_wall(dem: str, start: list, goal: list, out: str, level: int | None, crs: str,
+                 env: dict | None = None) -> float:
     """Wall time of ``uavnav plan-global`` as a user runs it (interpreter start and imports included)."""
     exe = str(Path(sys.executable).with_name("uavnav"))
     args = [exe, "plan-global", dem, "--start", f"{start[0]},{start[1]}", "--goal", f"{goal[0]},{goal[1]}",
@@ -120,8 +134,16 @@ def run_cli_wall(dem: str, start: list, goal: list, out: str, level: int | None,
     if level is not None:
         args += ["--level", str(level)]
     t0 = time.perf_counter()
-    subprocess.run(args, check=True, capture_output=True)
+    subprocess.run(args, check=True, capture_output=True, env=env)
     return time.perf_counter() - t0
+
+
+def cli_wall(dem: str, start: list, goal: list, out: str, level: int | None, crs: str, work: Path,
+             repeat: int = 1) -> float:
+    """Best of ``repeat`` runs of :func:`run_cli_wall`, after one untimed run (bytecode and file caches)."""
+    env = _cli_env(work)
+    run_cli_wall(dem, start, goal, out, level, crs, env)
+    return min(run_cli_wall(dem, start, goal, out, level, crs, env) for _ in range(repeat))
 
 
 def full_cost_grid(dem: str, level: int, e_ref: float, z_min: float, z_max: float):
@@ -190,7 +212,7 @@ def run_coarse(dem: str, level: int) -> dict:
     obj = eq1_objective(WEIGHTS, m.e_ref, m.z_min, m.z_max - m.z_min, climb_weight=0.0)
     h, w = co.z.shape
     s, g = (h // 20, w // 20), (h - 1 - h // 20, w - 1 - w // 20)
-    # warm the JIT (cached on disk) on a tiny grid so only the search is timed
+    # a first call on a tiny grid, so only the search itself is timed
     tg = dense_graph(np.ones((4, 4), bool))
     shortest_path(tg, np.ones((16, 8)), 0, 15)
     out = {"shape": [h, w]}
@@ -238,7 +260,7 @@ def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coa
     out = str(work / f"{label}.geojson")
     o = _sub("run_ours", dem, s, g, out, level, crs)
     o["out"] = out
-    wall = run_cli_wall(dem, s, g, out + ".cli.geojson", level, crs)
+    wall = cli_wall(dem, s, g, out + ".cli.geojson", level, crs, work)
     (work / f"{label}.ours.json").write_text(json.dumps(o))
     m = _sub("run_mcp", dem, str(work / f"{label}.ours.json"))
     print(f"\n== {label}: {dem}")
@@ -298,7 +320,7 @@ def small_dems(work: Path) -> None:
         with Dem(str(p)) as d:
             crs = crs_to_string(d.crs)
         out = str(work / f"{p.stem}_small.geojson")
-        wall = min(run_cli_wall(str(p), s, g, out, None, crs) for _ in range(3))
+        wall = cli_wall(str(p), s, g, out, None, crs, work, repeat=3)
         print(f"small DEM {p.name} ({w}x{h}): `uavnav plan-global` {wall:.2f} s wall (best of 3; goal < 1 s)")
         ROWS.append((f"plan-global {p.name} ({w}x{h}), whole command", wall, np.nan, np.nan, "< 1 s"))
 

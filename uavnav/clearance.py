@@ -128,8 +128,14 @@ def _crossed_cells(pxs: list[np.ndarray]) -> list[np.ndarray]:
     pts = p[:, None, :] + tm[..., None] * d[:, None, :]
     pts = pts[ok]
     owner = np.broadcast_to(leg[:, None], ok.shape)[ok]
-    cells = np.unique(np.column_stack([owner, np.floor(pts[:, 1]), np.floor(pts[:, 0])]).astype(np.int64),
-                      axis=0)
+    row, col = np.floor(pts[:, 1]).astype(np.int64), np.floor(pts[:, 0]).astype(np.int64)
+    if not len(row):
+        return [np.zeros((0, 2), np.int64) for _ in pxs]
+    # one int64 key per (leg, row, col), sorted and deduplicated in one pass
+    r0, c0 = row.min(), col.min()
+    nr, nc = row.max() - r0 + 1, col.max() - c0 + 1
+    key = np.unique((owner * nr + (row - r0)) * nc + (col - c0))
+    cells = np.column_stack([key // (nr * nc), (key // nc) % nr + r0, key % nc + c0])
     cuts = np.searchsorted(cells[:, 0], np.arange(1, len(pxs)))
     return [c[:, 1:] for c in np.split(cells, cuts)]
 
@@ -168,6 +174,7 @@ class SourceRaster:
             self.src.close()
             raise
         self._tiles: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._tracks: dict[tuple, list[np.ndarray]] = {}  # cells under legs already measured
 
     def __enter__(self) -> SourceRaster:
         return self
@@ -178,6 +185,7 @@ class SourceRaster:
     def close(self) -> None:
         self.src.close()
         self._tiles.clear()
+        self._tracks.clear()
 
     def _tile(self, ti: int, tj: int) -> tuple[np.ndarray, np.ndarray]:
         """(heights in metres, bad = nodata / masked / non-finite) of one cached window."""
@@ -226,7 +234,10 @@ class SourceRaster:
         if len(p) == 0:
             return []
         h, w = self.src.height, self.src.width
-        per_leg = _crossed_cells(_track_pixels(self.geom, p, q, crs))
+        key = (p.tobytes(), q.tobytes(), str(crs))  # the same legs at other altitudes: same cells
+        if key not in self._tracks:
+            self._tracks[key] = _crossed_cells(_track_pixels(self.geom, p, q, crs))
+        per_leg = self._tracks[key]
         inside = [(c[:, 0] >= 0) & (c[:, 0] < h) & (c[:, 1] >= 0) & (c[:, 1] < w) for c in per_leg]
         cells = np.concatenate([c[m] for c, m in zip(per_leg, inside, strict=True)])
         z, bad = self.cells(cells[:, 0], cells[:, 1])

@@ -148,6 +148,11 @@ class Dem:
     planning_crs : str, optional
         Force the projected CRS used for planning (default: the raster's, or the UTM zone
         of its centre for geographic / rotated rasters).
+    check_heights : bool
+        With ``z_units="auto"``, refuse heights no terrain has (a wrong unit, or not
+        elevations) on opening, from a decimated read. False: the caller reads every cell
+        anyway and calls :meth:`check_heights` with their range (an exact check, and no
+        extra pass over the raster).
 
     Raises
     ------
@@ -160,8 +165,9 @@ class Dem:
     """
 
     def __init__(self, path, band: int | None = None, assume_crs: str | None = None, z_units: str = "auto",
-                 planning_crs: str | None = None):
+                 planning_crs: str | None = None, check_heights: bool = True):
         self.path = os.fspath(path)
+        self._check_on_open = check_heights
         if not os.path.exists(self.path):
             raise InputError(f"DEM not found: {self.path}")
         try:
@@ -210,7 +216,9 @@ class Dem:
             scale = z_unit_factor(z_units)
         self._z_scale = scale * float(src.scales[band - 1] or 1.0)
         self._z_offset = scale * float(src.offsets[band - 1] or 0.0)
-        if z_units == "auto":  # an explicit unit is the user's override of this check
+        # an explicit unit is the user's override of the plausibility check
+        self.heights_unchecked = z_units == "auto" and not self._check_on_open
+        if z_units == "auto" and self._check_on_open:
             self._check_plausible(unit)
         t = src.transform
         rotated = t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0
@@ -271,10 +279,24 @@ class Dem:
                 a = np.ma.masked_equal(a, src.nodata)
         z = np.ma.filled(np.ma.asarray(a).astype(float), np.nan) * self._z_scale + self._z_offset
         z = z[np.isfinite(z)]
-        if z.size and (z.min() < MIN_ELEVATION_M or z.max() > MAX_ELEVATION_M):
-            raise ConfigError("z_units", f"{self.path}: heights {z.min():.0f}..{z.max():.0f} m (band "
+        if z.size:
+            self._refuse_implausible(float(z.min()), float(z.max()), unit)
+
+    def _refuse_implausible(self, zmin: float, zmax: float, unit: str) -> None:
+        if zmin < MIN_ELEVATION_M or zmax > MAX_ELEVATION_M:
+            raise ConfigError("z_units", f"{self.path}: heights {zmin:.0f}..{zmax:.0f} m (band "
                                          f"{self.band}, unit {unit!r}) are not terrain elevations on Earth; "
                                          "give the vertical unit, or the band that holds elevations")
+
+    def check_heights(self, zmin: float, zmax: float) -> None:
+        """The plausibility check of a DEM opened with ``check_heights=False``, on the range
+        (m) of all its valid heights, which the caller has read anyway (no-op otherwise).
+
+        Raises :class:`~uavnav.errors.ConfigError` (field ``z_units``) as the check on open does.
+        """
+        if self.heights_unchecked:
+            self._refuse_implausible(float(zmin), float(zmax), self.z_units)
+            self.heights_unchecked = False
 
     # -- context manager -------------------------------------------------------------------
     def __enter__(self) -> Dem:

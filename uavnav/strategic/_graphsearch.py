@@ -47,43 +47,48 @@ def _search(nbr, w, px, py, rate, start, goal, bound=np.inf):
     h = np.zeros(k + 1)
     if rate > 0:
         h[:k] = rate * np.hypot(px - px[goal], py - py[goal])
+    fkey = dist + h  # dist + heuristic of every reached node
     finite = w[(nbr >= 0) & np.isfinite(w)]
     delta = float(finite.min()) if finite.size else 0.0
     ub0 = float(bound) * (1.0 + 1e-9) + 1e-9 if np.isfinite(bound) else np.inf
     in_open = np.zeros(k + 1, bool)
     stamp = np.zeros(k + 1, np.int64)
     dist[start] = 0.0
+    fkey[start] = h[start]
     open_ = np.array([start], np.int64)
     in_open[start] = True
     expanded = 0
     while open_.size:
-        key = dist[open_] + h[open_]
-        kmin = float(key.min())
+        key = fkey[open_]
+        kmin = key.min()
         ub = min(ub0, dist[goal])
         if kmin >= ub:
             break  # no open node leads to a cheaper path to the goal
-        sel = (key <= kmin + delta) & (key < ub)
+        sel = (key <= kmin + delta) & (key < ub)  # nodes at the bound cannot improve the goal
         s = open_[sel]
         open_ = open_[~sel]
         in_open[s] = False
         expanded += s.size
         t = nb[s]
-        c = dist[s][:, None] + w[s]
+        c = w[s]
+        c += dist[s][:, None]
         better = c < dist[t]
-        better &= c + h[t] < ub
-        if not better.any():
+        if ub < np.inf:  # prune what cannot beat the best path known
+            better &= c + h[t] < ub
+        i = np.flatnonzero(better)
+        if not i.size:
             continue
-        src = np.broadcast_to(s[:, None], t.shape)[better]
-        t, c = t[better], c[better]
+        t, c, src = t.ravel()[i], c.ravel()[i], s[i >> 3]
         np.minimum.at(dist, t, c)
         won = c == dist[t]
         t, src = t[won], src[won]
         pred[t] = src
+        fkey[t] = dist[t] + h[t]
         new = t[~in_open[t]]
         if new.size > 1:  # equal costs from two sources: open the node once
-            i = np.arange(new.size)
-            stamp[new] = i
-            new = new[stamp[new] == i]
+            j = np.arange(new.size)
+            stamp[new] = j
+            new = new[stamp[new] == j]
         in_open[new] = True
         open_ = np.concatenate([open_, new])
     return float(dist[goal]), pred, expanded

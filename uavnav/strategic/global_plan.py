@@ -345,8 +345,10 @@ def plan_global(dem_path: str | os.PathLike, start: tuple[float, float], goal: t
     with OutputSet(inputs=[dem_path]) as out:
         for p in outputs.paths():
             out.check_target(p)
+        # the coarse pass reads every cell: the heights' plausibility is checked on all of them there
         with rasterio.Env(**env), Dem(dem_path, band=config.band, assume_crs=config.assume_crs,
-                                      z_units=config.z_units, planning_crs=config.planning_crs) as dem:
+                                      z_units=config.z_units, planning_crs=config.planning_crs,
+                                      check_heights=False) as dem:
             config = dataclasses.replace(config, band=dem.band)  # the band Dem chose, for the checks below
             pcrs = crs_to_string(dem.crs)
             wkt = dem.crs.to_wkt()

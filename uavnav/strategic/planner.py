@@ -457,6 +457,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     if ends[0] == ends[1]:
         raise InputError("start and goal are in the same DEM cell")
     coarse = model.coarse(progress)
+    dem.check_heights(model.z_min, model.z_max)  # a Dem opened with check_heights=False: every cell
     t_coarse = time.perf_counter()
     vz = coarse.valid
     e_ref = model.e_ref
