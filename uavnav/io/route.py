@@ -102,20 +102,27 @@ def path_feature(lon, lat, x, y, height=None, props: dict | None = None) -> dict
 def point_features(kind: str, lon, lat, columns: dict) -> list[dict]:
     """One ``kind`` Point per row: properties ``kind``, ``index`` (0, 1, ...), then one scalar per
     column of ``columns`` (name -> (n,) values; floats are rounded to 3 decimals, ints and bools kept)."""
+    conv = {}  # name -> the column as Python values (one conversion per column, not per value)
+    for name, vals in columns.items():
+        a = np.asarray(vals)
+        nd = 4 if name == "risk" else 3
+        if a.dtype.kind == "b":
+            conv[name] = [bool(v) for v in a.tolist()]
+        elif a.dtype.kind in "iu":
+            conv[name] = [int(v) for v in a.tolist()]
+        elif a.dtype.kind == "f":
+            conv[name] = [round(v, nd) for v in a.tolist()]
+        else:
+            conv[name] = [bool(v) if isinstance(v, (bool, np.bool_)) else int(v)
+                          if isinstance(v, (int, np.integer)) else round(float(v), nd) for v in vals]
+    lons = [round(v, 8) for v in np.asarray(lon, float).tolist()]
+    lats = [round(v, 8) for v in np.asarray(lat, float).tolist()]
     feats = []
-    for i in range(len(lon)):
+    for i in range(len(lons)):
         p = {"kind": kind, "index": i}
-        for name, vals in columns.items():
-            v = vals[i]
-            if isinstance(v, (bool, np.bool_)):
-                p[name] = bool(v)
-            elif isinstance(v, (int, np.integer)):
-                p[name] = int(v)
-            else:
-                p[name] = round(float(v), 4 if name == "risk" else 3)
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Point", "coordinates": [round(float(lon[i]), 8),
-                                                                    round(float(lat[i]), 8)]},
+        for name, vals in conv.items():
+            p[name] = vals[i]
+        feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": [lons[i], lats[i]]},
                       "properties": p})
     return feats
 

@@ -75,10 +75,10 @@ def _search(nbr, w, px, py, rate, start, goal, bound=np.inf):
         better = c < dist[t]
         if ub < np.inf:  # prune what cannot beat the best path known
             better &= c + h[t] < ub
-        i = np.flatnonzero(better)
+        i = better.reshape(-1).nonzero()[0]
         if not i.size:
             continue
-        t, c, src = t.ravel()[i], c.ravel()[i], s[i >> 3]
+        t, c, src = t.reshape(-1)[i], c.reshape(-1)[i], s[i >> 3]
         np.minimum.at(dist, t, c)
         won = c == dist[t]
         t, src = t[won], src[won]

@@ -69,7 +69,7 @@ class TerrainModel:
         Cells per strip of the coarse pass (bounds its memory).
     """
 
-    def __init__(self, dem: Dem, level: int, tile: int = 512, strip_cells: int = 2_000_000,
+    def __init__(self, dem: Dem, level: int, tile: int = 256, strip_cells: int = 4_000_000,
                  rough_level: int | None = None):
         self.dem = dem
         self.L = int(level)
@@ -245,14 +245,16 @@ def _search_level(graph: GridGraph, fields: CellFields, objective: Objective, s:
 def lift_path(rows: np.ndarray, cols: np.ndarray, start_rc, goal_rc) -> tuple[np.ndarray, np.ndarray]:
     """A level-(j-1) 8-connected path following a level-j path: child (2r, 2c) of every
     interior cell, the given start/goal cells at the ends, gaps filled by straight steps."""
-    pts = [tuple(start_rc)] + [(2 * r, 2 * c) for r, c in zip(rows[1:-1], cols[1:-1], strict=True)]
-    pts.append(tuple(goal_rc))
-    out_r, out_c = [pts[0][0]], [pts[0][1]]
-    for r, c in pts[1:]:
-        while (out_r[-1], out_c[-1]) != (r, c):
-            out_r.append(out_r[-1] + int(np.sign(r - out_r[-1])))
-            out_c.append(out_c[-1] + int(np.sign(c - out_c[-1])))
-    return np.array(out_r), np.array(out_c)
+    pr = np.r_[start_rc[0], 2 * np.asarray(rows[1:-1], np.int64), goal_rc[0]].astype(np.int64)
+    pc = np.r_[start_rc[1], 2 * np.asarray(cols[1:-1], np.int64), goal_rc[1]].astype(np.int64)
+    dr, dc = np.diff(pr), np.diff(pc)
+    m = np.maximum(np.abs(dr), np.abs(dc))  # steps from each point to the next
+    seg = np.repeat(np.arange(len(m)), m)
+    t = np.arange(len(seg)) - np.repeat(np.cumsum(m) - m, m) + 1  # step number within its gap, 1..m
+    # each step moves every axis one cell towards the next point until it is reached
+    out_r = pr[seg] + np.sign(dr[seg]) * np.minimum(t, np.abs(dr[seg]))
+    out_c = pc[seg] + np.sign(dc[seg]) * np.minimum(t, np.abs(dc[seg]))
+    return np.r_[pr[0], out_r], np.r_[pc[0], out_c]
 
 
 def corridor_cells(rows: np.ndarray, cols: np.ndarray, radius: int, shape: tuple[int, int]):
@@ -391,7 +393,7 @@ def leg_terrain(model: TerrainModel, a_xy, b_xy) -> tuple[np.ndarray, np.ndarray
 def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int | None = None,
                algorithm: str = "astar", refine_to: int = 0, corridor: int = 3, agl: float = 60.0,
                climb_weight: float = 1.0, simplify: float | None = None, max_spacing: float = 500.0,
-               tile: int = 512, rough_level: int | None = None, progress=None) -> Plan:
+               tile: int = 256, rough_level: int | None = None, progress=None) -> Plan:
     """Plan a route from ``start_xy`` to ``goal_xy`` (planning-CRS metres) over ``dem``.
 
     Parameters
