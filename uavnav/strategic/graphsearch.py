@@ -126,6 +126,7 @@ def shortest_path(graph: GridGraph, w: np.ndarray, start: int, goal: int, algori
     if not np.isfinite(cost):
         raise NoPathError("no path between start and goal (blocked by nodata or the corridor)")
     nodes = [goal]
+    pred = pred.tolist()
     while nodes[-1] != start:
-        nodes.append(int(pred[nodes[-1]]))
+        nodes.append(pred[nodes[-1]])
     return SearchResult(float(cost), np.array(nodes[::-1], np.int64), int(nexp))

@@ -190,11 +190,16 @@ class TerrainModel:
         out = np.full(len(rows), np.nan, np.float32)
         h, w = self.dem.shape
         inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-        ti, tj = rows // t, cols // t
-        for key in set(zip(ti[inside].tolist(), tj[inside].tolist(), strict=True)):
+        idx = np.flatnonzero(inside)
+        ti, tj = rows[idx] // t, cols[idx] // t
+        order = np.argsort(ti * (w // t + 1) + tj, kind="stable")  # grouped by tile
+        idx, ti, tj = idx[order], ti[order], tj[order]
+        starts = np.flatnonzero(np.r_[True, (ti[1:] != ti[:-1]) | (tj[1:] != tj[:-1])]) if idx.size else []
+        for a, b in zip(starts, np.r_[starts[1:], idx.size].astype(np.int64), strict=True):
+            key = (int(ti[a]), int(tj[a]))
             if key not in self._raw:
                 self._raw[key] = self.dem.read(key[0] * t, key[0] * t + t, key[1] * t, key[1] * t + t)
-            m = inside & (ti == key[0]) & (tj == key[1])
+            m = idx[a:b]
             out[m] = self._raw[key][rows[m] - key[0] * t, cols[m] - key[1] * t]
         return out
 
@@ -375,19 +380,28 @@ def select_waypoints(xy: np.ndarray, tol: float, max_spacing: float) -> np.ndarr
 def leg_terrain(model: TerrainModel, a_xy, b_xy) -> tuple[np.ndarray, np.ndarray]:
     """Terrain along a straight leg: (t (S,) in [0,1], highest DEM height (S,) of the cells
     around each sample, metres), sampled at a quarter cell."""
+    return legs_terrain(model, np.array([a_xy, b_xy], float))[0]
+
+
+def legs_terrain(model: TerrainModel, xy: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`leg_terrain` of every leg ``xy[i] -> xy[i+1]`` of a polyline (N, 2), in one pass."""
     dem = model.dem
-    ln = float(np.hypot(*(np.asarray(b_xy) - np.asarray(a_xy))))
-    n = max(2, int(math.ceil(ln / (0.25 * min(dem.dx, dem.dy)))) + 1)
-    t = np.linspace(0.0, 1.0, n)
-    x = a_xy[0] + t * (b_xy[0] - a_xy[0])
-    y = a_xy[1] + t * (b_xy[1] - a_xy[1])
+    xy = np.asarray(xy, float)
+    ln = np.hypot(*np.diff(xy, axis=0).T)
+    n = np.maximum(2, np.ceil(ln / (0.25 * min(dem.dx, dem.dy))).astype(np.int64) + 1)
+    ts = [np.linspace(0.0, 1.0, k) for k in n]
+    t = np.concatenate(ts)
+    leg = np.repeat(np.arange(len(n)), n)
+    x = xy[leg, 0] + t * (xy[leg + 1, 0] - xy[leg, 0])
+    y = xy[leg, 1] + t * (xy[leg + 1, 1] - xy[leg, 1])
     r, c = dem.xy_to_rowcol(x, y)
     # the 2x2 cells around each sample: conservative for any interpolation of the DEM
     r0, c0 = np.floor(r - 0.5).astype(np.int64), np.floor(c - 0.5).astype(np.int64)
-    hs = [model.heights(r0 + i, c0 + k) for i in (0, 1) for k in (0, 1)]
+    hs = np.stack([model.heights(r0 + i, c0 + k) for i in (0, 1) for k in (0, 1)])
     with np.errstate(all="ignore"):
-        h = np.nanmax(np.stack(hs), axis=0) if np.isfinite(np.stack(hs)).any() else np.full(n, np.nan)
-    return t, h
+        h = np.where(np.isfinite(hs).any(axis=0), np.nanmax(np.where(np.isfinite(hs), hs, -np.inf), axis=0),
+                     np.nan)
+    return list(zip(ts, np.split(h, np.cumsum(n)[:-1]), strict=True))
 
 
 def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int | None = None,
@@ -503,8 +517,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     wxy = path_xy[wp]
     # leg terrain and altitudes
     legs = []
-    for i in range(len(wxy) - 1):
-        t, hh = leg_terrain(model, wxy[i], wxy[i + 1])
+    for i, (t, hh) in enumerate(legs_terrain(model, wxy)):
         legs.append({"t": t, "terrain": hh, "max": float(np.nanmax(hh)),
                      "length": float(np.hypot(*(wxy[i + 1] - wxy[i])))})
     leg_max = np.array([lg["max"] for lg in legs])
