@@ -69,7 +69,7 @@ class TerrainModel:
         Cells per strip of the coarse pass (bounds its memory).
     """
 
-    def __init__(self, dem: Dem, level: int, tile: int = 256, strip_cells: int = 4_000_000,
+    def __init__(self, dem: Dem, level: int, tile: int = 256, strip_cells: int = 2_000_000,
                  rough_level: int | None = None):
         self.dem = dem
         self.L = int(level)
