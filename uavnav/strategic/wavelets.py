@@ -176,14 +176,17 @@ def block_stats(f: np.ndarray, p: np.ndarray, pr: np.ndarray, valid: np.ndarray,
     """Per b x b block (edge blocks partial) over the valid cells: mean of ``p`` (the level-j
     model ``P_j f``), RMS of ``f - pr`` (the approximation error against ``pr = P_R f``) and
     whether every cell is valid; plus the sum of squared errors, the valid count and the
-    min / max of ``f`` (for normalisations). One pass, no temporaries.
+    min / max of ``f`` (for normalisations).
 
     Returns ``(z (Hb, Wb) f32, rough (Hb, Wb) f32, all_valid (Hb, Wb) bool, sum_e2, n, fmin, fmax)``.
     """
     if b == 1:  # full resolution: nothing to reduce
         e = np.abs(np.asarray(f, np.float32) - pr)
-        e2 = float(np.sum(np.square(e[valid], dtype=np.float64)))
-        fv = f[valid]
+        allv = bool(valid.all())
+        e2 = float(np.sum(np.square(e if allv else e[valid], dtype=np.float64)))
+        fv = f if allv else f[valid]
+        if allv and fv.size:
+            return (np.array(p, np.float32), e, valid.copy(), e2, int(fv.size), float(fv.min()), float(fv.max()))
         fmin, fmax = (float(fv.min()), float(fv.max())) if fv.size else (np.inf, -np.inf)
         return (np.where(valid, p, np.nan).astype(np.float32), np.where(valid, e, np.nan).astype(np.float32),
                 valid.copy(), e2, int(fv.size), fmin, fmax)
