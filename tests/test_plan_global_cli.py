@@ -228,3 +228,52 @@ def test_failed_late_write_removes_this_runs_outputs(dem_tif, tmp_path):
                "--png", out / "r.png", "--qgc-plan", out / "r.plan", "--wpl", blocker / "r.waypoints"])
     assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
     assert not out.exists()  # nothing of the failed run remains, not even the directory it made
+
+
+def test_heights_checked_on_every_cell(dem_tif, tmp_path):
+    # plan-global checks the heights' plausibility in its coarse pass, on every cell: one
+    # spike that a decimated read would likely miss is refused like a wrong unit
+    z = hills()
+    z[77, 93] = 25000.0
+    p = write_tif(tmp_path / "spike.tif", z)
+    res = run([p, "--start", lonlat(20, 10), "--goal", lonlat(140, 170), "-o", tmp_path / "r.geojson"])
+    assert res.exit_code == 1 and "not terrain elevations" in res.stderr and "--z-units" in res.stderr
+    assert not (tmp_path / "r.geojson").exists()
+    cm = write_tif(tmp_path / "cm.tif", hills() * 100.0)  # centimetres without a unit
+    res = run([cm, "--start", lonlat(20, 10), "--goal", lonlat(140, 170), "-o", tmp_path / "r.geojson"])
+    assert res.exit_code == 1 and "not terrain elevations" in res.stderr
+    # an explicit unit is the user's override, as before
+    res = run([cm, "--start", lonlat(20, 10), "--goal", lonlat(140, 170), "--z-units", "m",
+               "-o", tmp_path / "r.geojson"])
+    assert res.exit_code == 0, res.output
+
+
+def test_command_loads_no_jit_nor_unused_stacks(dem_tif, tmp_path):
+    # the command's start-up is part of its time: planning a route loads neither numba nor
+    # scipy nor matplotlib, and pymavlink only when a mission file is written
+    import subprocess
+    import sys
+
+    code = ("import sys; from uavnav.cli.main import cli\n"
+            "try:\n    cli(sys.argv[1:])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print(' '.join(m for m in ('numba', 'scipy', 'matplotlib', 'pymavlink') if m in sys.modules))")
+    base = ["plan-global", str(dem_tif), "--start", lonlat(20, 10), "--goal", lonlat(140, 170)]
+    out = subprocess.run([sys.executable, "-c", code, *base, "-o", str(tmp_path / "a.geojson")],
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [], out.stdout
+    out = subprocess.run([sys.executable, "-c", code, *base, "-o", str(tmp_path / "b.geojson"), "--qgc-plan",
+                          str(tmp_path / "b.plan")], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["pymavlink"], out.stdout
+
+
+def test_route_file_layout(dem_tif, tmp_path):
+    # written by json's C encoder: one top-level member per line, each feature on its own line
+    out = tmp_path / "route.geojson"
+    assert run([dem_tif, "--start", lonlat(20, 10), "--goal", lonlat(140, 170), "-o", out]).exit_code == 0
+    text = out.read_text()
+    doc = json.loads(text)
+    lines = text.splitlines()
+    assert lines[0] == "{" and lines[-1] == "}" and text.endswith("}\n")
+    feature_lines = [ln for ln in lines if ln.startswith('  {"type": "Feature"')]
+    assert len(feature_lines) == len(doc["features"]) > 2
+    assert [json.loads(ln.rstrip(",")) for ln in feature_lines] == doc["features"]

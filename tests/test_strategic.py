@@ -316,3 +316,33 @@ def test_refined_close_to_optimum_large(tmp_path):
         ref = plan_route(d, s, g, level=3, climb_weight=0.0)
     assert full.stats["cost"] <= ref.stats["cost"] + 1e-6
     assert ref.stats["cost"] <= 1.05 * full.stats["cost"]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_search_with_bounds_and_zero_cost_edges_equals_csgraph(seed):
+    # the bucketed search corrects labels within a bucket: exact with zero-cost edges (no
+    # distance term over flat low ground) and with an upper bound from a feasible path
+    rng = np.random.default_rng(100 + seed)
+    h, w = rng.integers(10, 50, 2)
+    valid = rng.random((h, w)) > 0.2
+    valid[0, 0] = valid[-1, -1] = True
+    g = grid_graph(*np.nonzero(valid))
+    gi = g.index(g.rows, g.cols)
+    z = np.where(rng.random(g.size) < 0.5, 0.0, rng.uniform(0, 200, g.size))[gi]
+    rough = np.where(rng.random(g.size) < 0.5, 0.0, rng.uniform(0, 5, g.size))
+    fields = CellFields(z, rough, 10.0, 10.0)
+    costs = edge_costs(eq1_objective((0.0, 1.0, 1.0), 2.0, 0.0, 200.0, climb_weight=0.0), g, fields)
+    wts = costs.weights
+    s, t = int(g.index([0], [0])[0]), int(g.index([h - 1], [w - 1])[0])
+    u = np.repeat(np.arange(g.size), 8)
+    m = g.nbr.ravel() >= 0
+    ref = cs_dijkstra(csr_matrix((wts.ravel()[m], (u[m], g.nbr.ravel()[m])), shape=(g.size, g.size)),
+                      indices=s)[t]
+    if not np.isfinite(ref):
+        return
+    for bound in (np.inf, ref, 2 * ref + 1, 0.5 * ref):  # the last is wrong: searched again without it
+        for alg in ("astar", "dijkstra"):
+            r = shortest_path(g, wts, s, t, alg, 10.0, 10.0, costs.rate_bound, bound=bound)
+            assert r.cost == pytest.approx(ref, rel=1e-12, abs=1e-9)
+            assert path_cost(wts, g, r.nodes) == pytest.approx(ref, rel=1e-12, abs=1e-9)
+            assert r.nodes[0] == s and r.nodes[-1] == t

@@ -84,7 +84,7 @@ def test_synthesis_filter_is_interpolating():
 
 @pytest.mark.parametrize("level", [1, 2, 3])
 def test_lifting_equals_pywt_filter_bank(level):
-    """The numba lifting scheme and the 14-tap pywt.Wavelet give the same P_j f in the
+    """The fast lifting path and the 14-tap pywt.Wavelet give the same P_j f in the
     interior (pywt's coefficient lattice is offset by (-6 mod 2**j) samples)."""
     f = RNG.standard_normal((260, 240)).astype(np.float32)
     s = (-6) % 2**level
@@ -127,3 +127,44 @@ def test_block_reduce():
     assert wv.block_reduce(m, 2, "all").tolist() == [[False, True, True]] + [[True] * 3] * 2
     rms = wv.block_reduce(np.full((4, 4), -3.0), 4, "rms")
     assert rms[0, 0] == pytest.approx(3.0)
+
+
+def _mirror(i, n):
+    if n == 1:
+        return 0
+    while i < 0 or i >= n:
+        i = -i if i < 0 else 2 * (n - 1) - i
+    return i
+
+
+def _lifting_1d(x):
+    """Analysis by the lifting scheme itself, sample by sample, on the whole-sample symmetric
+    extension of x (an independent reference for the fast filters, borders included)."""
+    n = len(x)
+    pad = 20  # even, more than the 13-tap support
+    xe = [float(x[_mirror(i - pad, n)]) for i in range(n + 2 * pad)]
+    d = {m: xe[m] - (9 * (xe[m - 1] + xe[m + 1]) - (xe[m - 3] + xe[m + 3])) / 16
+         for m in range(3, len(xe) - 3, 2)}
+    return np.array([xe[m] + (9 * (d[m - 1] + d[m + 1]) - (d[m - 3] + d[m + 3])) / 32
+                     for m in range(pad, pad + n, 2)])
+
+
+def _synthesis_1d(s, n):
+    x = np.zeros(n)
+    x[::2] = s
+    for m in range(1, n, 2):
+        g = [x[_mirror(i, n)] for i in (m - 3, m - 1, m + 1, m + 3)]
+        x[m] = (9 * (g[1] + g[2]) - (g[0] + g[3])) / 16
+    return x
+
+
+@pytest.mark.parametrize("h", [1, 2, 3, 4, 5, 8, 13, 17])
+def test_fast_levels_are_the_lifting_scheme_up_to_the_borders(h):
+    for w in (1, 2, 3, 6, 9, 33):
+        f = RNG.standard_normal((h, w)).astype(np.float32)
+        ref = np.array([_lifting_1d(c) for c in np.array([_lifting_1d(r) for r in f]).T]).T
+        np.testing.assert_allclose(wv.analysis2d(f), ref, atol=2e-6)
+        s = RNG.standard_normal(((h + 1) // 2, (w + 1) // 2)).astype(np.float32)
+        up = np.array([_synthesis_1d(c, h) for c in s.T]).T
+        up = np.array([_synthesis_1d(r, w) for r in up])
+        np.testing.assert_allclose(wv.synthesis2d(s, (h, w)), up, atol=2e-6)

@@ -186,7 +186,8 @@ def block_stats(f: np.ndarray, p: np.ndarray, pr: np.ndarray, valid: np.ndarray,
         e2 = float(np.sum(np.square(e if allv else e[valid], dtype=np.float64)))
         fv = f if allv else f[valid]
         if allv and fv.size:
-            return (np.array(p, np.float32), e, valid.copy(), e2, int(fv.size), float(fv.min()), float(fv.max()))
+            return (np.array(p, np.float32), e, valid.copy(), e2, int(fv.size), float(fv.min()),
+                    float(fv.max()))
         fmin, fmax = (float(fv.min()), float(fv.max())) if fv.size else (np.inf, -np.inf)
         return (np.where(valid, p, np.nan).astype(np.float32), np.where(valid, e, np.nan).astype(np.float32),
                 valid.copy(), e2, int(fv.size), fmin, fmax)
