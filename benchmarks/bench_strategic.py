@@ -3,6 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_strategic.py [--size 4000] [--skip-lahonda] [--workdir DIR]
+        [--repeat 3] [--mcp-repeat 1]
 
 Every measured figure is printed. Each contender runs in its own fresh subprocess so peak
 memory (``ru_maxrss``, whole process, interpreter and imports included) is its own:
@@ -15,8 +16,9 @@ memory (``ru_maxrss``, whole process, interpreter and imports included) is its o
   timed: MCP needs the whole cost grid in memory, which is part of its peak).
 * ``uavnav plan-global`` as a whole command: wall time of a fresh process (interpreter start,
   imports, DEM read, planning, clearance on the source DEM, files written), after one untimed
-  run, with Python's bytecode cache on as for an installed package (:func:`_cli_env`); the
-  small DEMs take the best of 3 runs.
+  run, with Python's bytecode cache on as for an installed package (:func:`_cli_env`): the
+  best of ``--repeat`` runs (default 3; MCP: best of ``--mcp-repeat``, default 1), as the
+  development machine is shared and single runs move by tens of percent.
 * ``coarse``: on the coarse grid alone, our Dijkstra and A* against MCP_Geometric on the
   same cell costs: costs must agree exactly, times are compared.
 
@@ -249,6 +251,9 @@ def _sub(func: str, *args) -> dict:
     return json.loads(line[2:])
 
 
+REPEAT = {"ours": 3, "mcp": 1}  # runs per timing (best of), set by --repeat / --mcp-repeat
+
+
 def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coarse_level=None) -> None:
     from uavnav.geo import crs_to_string
     from uavnav.io.dem import Dem
@@ -260,16 +265,18 @@ def compare(dem: str, start_rc, goal_rc, work: Path, label: str, level=None, coa
     out = str(work / f"{label}.geojson")
     o = _sub("run_ours", dem, s, g, out, level, crs)
     o["out"] = out
-    wall = cli_wall(dem, s, g, out + ".cli.geojson", level, crs, work)
+    wall = cli_wall(dem, s, g, out + ".cli.geojson", level, crs, work, repeat=REPEAT["ours"])
     (work / f"{label}.ours.json").write_text(json.dumps(o))
-    m = _sub("run_mcp", dem, str(work / f"{label}.ours.json"))
+    m = min((_sub("run_mcp", dem, str(work / f"{label}.ours.json")) for _ in range(REPEAT["mcp"])),
+            key=lambda r: r["time_s"])
     print(f"\n== {label}: {dem}")
     print(f"ours: level {o['level']} -> {o['refine_to']}, {o['cells_searched']} cells searched, "
           f"{o['time_s']:.2f} s end to end (model {o['t_model']:.2f} s, coarse search "
           f"{o['t_coarse_search']:.2f} s, refine {o['t_refine']:.2f} s), peak RSS {o['peak_rss_mb']:.0f} MB "
           f"(after imports {o['baseline_rss_mb']:.0f} MB); `uavnav plan-global` wall time incl. "
-          f"interpreter start and imports: {wall:.2f} s")
-    print(f"MCP_Geometric full resolution ({m['cells']} cells): {m['time_s']:.2f} s, peak RSS "
+          f"interpreter start and imports: {wall:.2f} s (best of {REPEAT['ours']})")
+    print(f"MCP_Geometric full resolution ({m['cells']} cells): {m['time_s']:.2f} s (best of "
+          f"{REPEAT['mcp']}), peak RSS "
           f"{m['peak_rss_mb']:.0f} MB (current RSS with the cost grid built, before MCP: "
           f"{m['rss_before_mcp_mb']:.0f} MB)")
     print(f"(a) time ratio MCP/ours = {m['time_s'] / o['time_s']:.2f}x in process; MCP / whole "
@@ -320,8 +327,9 @@ def small_dems(work: Path) -> None:
         with Dem(str(p)) as d:
             crs = crs_to_string(d.crs)
         out = str(work / f"{p.stem}_small.geojson")
-        wall = cli_wall(str(p), s, g, out, None, crs, work, repeat=3)
-        print(f"small DEM {p.name} ({w}x{h}): `uavnav plan-global` {wall:.2f} s wall (best of 3; goal < 1 s)")
+        wall = cli_wall(str(p), s, g, out, None, crs, work, repeat=REPEAT["ours"])
+        print(f"small DEM {p.name} ({w}x{h}): `uavnav plan-global` {wall:.2f} s wall (best of "
+              f"{REPEAT['ours']}; goal < 1 s)")
         ROWS.append((f"plan-global {p.name} ({w}x{h}), whole command", wall, np.nan, np.nan, "< 1 s"))
 
 
@@ -331,7 +339,12 @@ def main() -> None:
     ap.add_argument("--workdir", default=None)
     ap.add_argument("--skip-lahonda", action="store_true")
     ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs of the whole `uavnav plan-global` command per timing (best of; default 3)")
+    ap.add_argument("--mcp-repeat", type=int, default=1,
+                    help="runs of MCP_Geometric per timing (best of; default 1, ~10 s each)")
     a = ap.parse_args()
+    REPEAT.update(ours=max(1, a.repeat), mcp=max(1, a.mcp_repeat))
     work = Path(a.workdir or tempfile.mkdtemp(prefix="bench_strategic_"))
     work.mkdir(parents=True, exist_ok=True)
     print(f"machine: {os.cpu_count()} cores; workdir {work}")
