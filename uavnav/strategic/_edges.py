@@ -11,13 +11,16 @@ def _edge_weights(nbr, length, rate, edge, use_edge, planar, out):
     ``out`` may be ``edge`` itself (each entry is read before it is written).
     """
     rate = np.asarray(rate, np.float64)
-    r = np.take(rate, np.maximum(nbr, 0))  # (K, 8) rate of the neighbour
+    missing = nbr < 0
+    r = out if not use_edge else np.empty(nbr.shape)  # computed in place when there is no edge term
+    np.take(rate, np.where(missing, 0, nbr), out=r)  # rate of the neighbour
     r += rate[:, None]
     r *= 0.5 * planar
     if length:
         r += length * planar
     if use_edge:
-        r += edge
-    r[nbr < 0] = np.inf
-    out[...] = r
+        if out is not edge:
+            out[...] = edge
+        out += r
+    out[missing] = np.inf
     return out
