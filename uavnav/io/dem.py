@@ -257,27 +257,8 @@ class Dem:
         """Refuse heights no terrain has (a wrong unit, or not elevations at all), on a decimated read."""
         src = self._src
         f = max(1, int(math.ceil(max(src.width, src.height) / 512)))
-        flags = src.mask_flag_enums[self.band - 1]
-        if f == 1 or src.overviews(self.band) or not all(
-                fl in (MaskFlags.nodata, MaskFlags.all_valid) for fl in flags):
-            a = src.read(self.band, masked=True, out_shape=(max(1, src.height // f), max(1, src.width // f)))
-        else:
-            # every f-th cell of every f-th row, read by strips of whole blocks: GDAL's decimated
-            # read of a raster without overviews is several times slower (under the planner's
-            # small block cache), and so are many one-row reads
-            bh = src.block_shapes[self.band - 1][0]
-            step = max(bh, (2_000_000 // max(src.width, 1)) // bh * bh)
-            parts = []
-            for r0 in range(0, src.height, step):
-                first = r0 + (f // 2 - r0) % f  # first sampled row at or after r0
-                last = min(r0 + step, src.height) - 1
-                if first <= last:
-                    win = Window(0, first, src.width, last - first + 1)
-                    parts.append(src.read(self.band, window=win)[::f, f // 2::f])
-            a = np.concatenate(parts)
-            if src.nodata is not None:
-                a = np.ma.masked_equal(a, src.nodata)
-        z = np.ma.filled(np.ma.asarray(a).astype(float), np.nan) * self._z_scale + self._z_offset
+        a = src.read(self.band, masked=True, out_shape=(max(1, src.height // f), max(1, src.width // f)))
+        z = np.ma.filled(a.astype(float), np.nan) * self._z_scale + self._z_offset
         z = z[np.isfinite(z)]
         if z.size:
             self._refuse_implausible(float(z.min()), float(z.max()), unit)

@@ -28,7 +28,7 @@ _ONE = np.ones(1, np.float32)
 
 def _filter(x: np.ndarray, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
     threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)  # the machine is shared; numpy's own passes are single-threaded too
+    cv2.setNumThreads(1)  # one thread, like the rest of the planner (predictable on shared machines)
     try:
         return cv2.sepFilter2D(x, cv2.CV_32F, kx, ky, borderType=_BORDER)
     finally:
