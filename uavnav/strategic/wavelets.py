@@ -191,8 +191,8 @@ def block_stats(f: np.ndarray, p: np.ndarray, pr: np.ndarray, valid: np.ndarray,
         fmin, fmax = (float(fv.min()), float(fv.max())) if fv.size else (np.inf, -np.inf)
         return (np.where(valid, p, np.nan).astype(np.float32), np.where(valid, e, np.nan).astype(np.float32),
                 valid.copy(), e2, int(fv.size), fmin, fmax)
-    return _block_stats(np.ascontiguousarray(f, np.float32), np.ascontiguousarray(p, np.float32),
-                        np.ascontiguousarray(pr, np.float32), np.ascontiguousarray(valid), int(b))
+    return _block_stats(np.asarray(f, np.float32), np.asarray(p, np.float32), np.asarray(pr, np.float32),
+                        np.asarray(valid, bool), int(b))
 
 
 def levels_of_detail(f: np.ndarray, levels: list[int]) -> list[np.ndarray]:
