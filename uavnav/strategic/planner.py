@@ -191,11 +191,13 @@ class TerrainModel:
         h, w = self.dem.shape
         inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
         idx = np.flatnonzero(inside)
+        if not idx.size:
+            return out
         ti, tj = rows[idx] // t, cols[idx] // t
         order = np.argsort(ti * (w // t + 1) + tj, kind="stable")  # grouped by tile
         idx, ti, tj = idx[order], ti[order], tj[order]
-        starts = np.flatnonzero(np.r_[True, (ti[1:] != ti[:-1]) | (tj[1:] != tj[:-1])]) if idx.size else []
-        for a, b in zip(starts, np.r_[starts[1:], idx.size].astype(np.int64), strict=True):
+        starts = np.flatnonzero(np.r_[True, (ti[1:] != ti[:-1]) | (tj[1:] != tj[:-1])])
+        for a, b in zip(starts, np.r_[starts[1:], idx.size], strict=True):
             key = (int(ti[a]), int(tj[a]))
             if key not in self._raw:
                 self._raw[key] = self.dem.read(key[0] * t, key[0] * t + t, key[1] * t, key[1] * t + t)
