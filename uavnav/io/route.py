@@ -102,20 +102,27 @@ def path_feature(lon, lat, x, y, height=None, props: dict | None = None) -> dict
 def point_features(kind: str, lon, lat, columns: dict) -> list[dict]:
     """One ``kind`` Point per row: properties ``kind``, ``index`` (0, 1, ...), then one scalar per
     column of ``columns`` (name -> (n,) values; floats are rounded to 3 decimals, ints and bools kept)."""
+    conv = {}  # name -> the column as Python values (one conversion per column, not per value)
+    for name, vals in columns.items():
+        a = np.asarray(vals)
+        nd = 4 if name == "risk" else 3
+        if a.dtype.kind == "b":
+            conv[name] = [bool(v) for v in a.tolist()]
+        elif a.dtype.kind in "iu":
+            conv[name] = [int(v) for v in a.tolist()]
+        elif a.dtype.kind == "f":
+            conv[name] = [round(v, nd) for v in a.tolist()]
+        else:
+            conv[name] = [bool(v) if isinstance(v, (bool, np.bool_)) else int(v)
+                          if isinstance(v, (int, np.integer)) else round(float(v), nd) for v in vals]
+    lons = [round(v, 8) for v in np.asarray(lon, float).tolist()]
+    lats = [round(v, 8) for v in np.asarray(lat, float).tolist()]
     feats = []
-    for i in range(len(lon)):
+    for i in range(len(lons)):
         p = {"kind": kind, "index": i}
-        for name, vals in columns.items():
-            v = vals[i]
-            if isinstance(v, (bool, np.bool_)):
-                p[name] = bool(v)
-            elif isinstance(v, (int, np.integer)):
-                p[name] = int(v)
-            else:
-                p[name] = round(float(v), 4 if name == "risk" else 3)
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Point", "coordinates": [round(float(lon[i]), 8),
-                                                                    round(float(lat[i]), 8)]},
+        for name, vals in conv.items():
+            p[name] = vals[i]
+        feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": [lons[i], lats[i]]},
                       "properties": p})
     return feats
 
@@ -164,11 +171,28 @@ def feature_collection(crs: str, features: list[dict], props: dict) -> dict:
             "features": features}
 
 
+def geojson_text(doc: dict) -> str:
+    """The JSON text of a GeoJSON dict: one top-level member per line, indent 1, and each
+    feature of a ``features`` list on a line of its own (final newline).
+
+    Members are encoded by the json module's C encoder (an indented dump goes through its
+    pure-Python encoder: seconds for a route with thousands of path vertices).
+    """
+    lines = []
+    for key, value in doc.items():
+        if key == "features" and isinstance(value, list):
+            body = ",\n".join("  " + json.dumps(f) for f in value)
+            lines.append(f" {json.dumps(key)}: [\n{body}\n ]" if value else f" {json.dumps(key)}: []")
+        else:
+            lines.append(f" {json.dumps(key)}: {json.dumps(value)}")
+    return "{\n" + ",\n".join(lines) + "\n}\n"
+
+
 def write_geojson(path: str | os.PathLike, doc: dict) -> None:
-    """Write a GeoJSON dict atomically (indent 1, final newline)."""
+    """Write a GeoJSON dict atomically (:func:`geojson_text`)."""
+    text = geojson_text(doc)
     with atomic_open(path, "w") as fh:
-        json.dump(doc, fh, indent=1)
-        fh.write("\n")
+        fh.write(text)
 
 
 def load_geojson(path: str | os.PathLike, what: str) -> dict:

@@ -69,7 +69,7 @@ class TerrainModel:
         Cells per strip of the coarse pass (bounds its memory).
     """
 
-    def __init__(self, dem: Dem, level: int, tile: int = 512, strip_cells: int = 2_000_000,
+    def __init__(self, dem: Dem, level: int, tile: int = 256, strip_cells: int = 2_000_000,
                  rough_level: int | None = None):
         self.dem = dem
         self.L = int(level)
@@ -190,11 +190,18 @@ class TerrainModel:
         out = np.full(len(rows), np.nan, np.float32)
         h, w = self.dem.shape
         inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-        ti, tj = rows // t, cols // t
-        for key in set(zip(ti[inside].tolist(), tj[inside].tolist(), strict=True)):
+        idx = np.flatnonzero(inside)
+        if not idx.size:
+            return out
+        ti, tj = rows[idx] // t, cols[idx] // t
+        order = np.argsort(ti * (w // t + 1) + tj, kind="stable")  # grouped by tile
+        idx, ti, tj = idx[order], ti[order], tj[order]
+        starts = np.flatnonzero(np.r_[True, (ti[1:] != ti[:-1]) | (tj[1:] != tj[:-1])])
+        for a, b in zip(starts, np.r_[starts[1:], idx.size], strict=True):
+            key = (int(ti[a]), int(tj[a]))
             if key not in self._raw:
                 self._raw[key] = self.dem.read(key[0] * t, key[0] * t + t, key[1] * t, key[1] * t + t)
-            m = inside & (ti == key[0]) & (tj == key[1])
+            m = idx[a:b]
             out[m] = self._raw[key][rows[m] - key[0] * t, cols[m] - key[1] * t]
         return out
 
@@ -245,14 +252,16 @@ def _search_level(graph: GridGraph, fields: CellFields, objective: Objective, s:
 def lift_path(rows: np.ndarray, cols: np.ndarray, start_rc, goal_rc) -> tuple[np.ndarray, np.ndarray]:
     """A level-(j-1) 8-connected path following a level-j path: child (2r, 2c) of every
     interior cell, the given start/goal cells at the ends, gaps filled by straight steps."""
-    pts = [tuple(start_rc)] + [(2 * r, 2 * c) for r, c in zip(rows[1:-1], cols[1:-1], strict=True)]
-    pts.append(tuple(goal_rc))
-    out_r, out_c = [pts[0][0]], [pts[0][1]]
-    for r, c in pts[1:]:
-        while (out_r[-1], out_c[-1]) != (r, c):
-            out_r.append(out_r[-1] + int(np.sign(r - out_r[-1])))
-            out_c.append(out_c[-1] + int(np.sign(c - out_c[-1])))
-    return np.array(out_r), np.array(out_c)
+    pr = np.r_[start_rc[0], 2 * np.asarray(rows[1:-1], np.int64), goal_rc[0]].astype(np.int64)
+    pc = np.r_[start_rc[1], 2 * np.asarray(cols[1:-1], np.int64), goal_rc[1]].astype(np.int64)
+    dr, dc = np.diff(pr), np.diff(pc)
+    m = np.maximum(np.abs(dr), np.abs(dc))  # steps from each point to the next
+    seg = np.repeat(np.arange(len(m)), m)
+    t = np.arange(len(seg)) - np.repeat(np.cumsum(m) - m, m) + 1  # step number within its gap, 1..m
+    # each step moves every axis one cell towards the next point until it is reached
+    out_r = pr[seg] + np.sign(dr[seg]) * np.minimum(t, np.abs(dr[seg]))
+    out_c = pc[seg] + np.sign(dc[seg]) * np.minimum(t, np.abs(dc[seg]))
+    return np.r_[pr[0], out_r], np.r_[pc[0], out_c]
 
 
 def corridor_cells(rows: np.ndarray, cols: np.ndarray, radius: int, shape: tuple[int, int]):
@@ -373,25 +382,34 @@ def select_waypoints(xy: np.ndarray, tol: float, max_spacing: float) -> np.ndarr
 def leg_terrain(model: TerrainModel, a_xy, b_xy) -> tuple[np.ndarray, np.ndarray]:
     """Terrain along a straight leg: (t (S,) in [0,1], highest DEM height (S,) of the cells
     around each sample, metres), sampled at a quarter cell."""
+    return legs_terrain(model, np.array([a_xy, b_xy], float))[0]
+
+
+def legs_terrain(model: TerrainModel, xy: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`leg_terrain` of every leg ``xy[i] -> xy[i+1]`` of a polyline (N, 2), in one pass."""
     dem = model.dem
-    ln = float(np.hypot(*(np.asarray(b_xy) - np.asarray(a_xy))))
-    n = max(2, int(math.ceil(ln / (0.25 * min(dem.dx, dem.dy)))) + 1)
-    t = np.linspace(0.0, 1.0, n)
-    x = a_xy[0] + t * (b_xy[0] - a_xy[0])
-    y = a_xy[1] + t * (b_xy[1] - a_xy[1])
+    xy = np.asarray(xy, float)
+    ln = np.hypot(*np.diff(xy, axis=0).T)
+    n = np.maximum(2, np.ceil(ln / (0.25 * min(dem.dx, dem.dy))).astype(np.int64) + 1)
+    ts = [np.linspace(0.0, 1.0, k) for k in n]
+    t = np.concatenate(ts)
+    leg = np.repeat(np.arange(len(n)), n)
+    x = xy[leg, 0] + t * (xy[leg + 1, 0] - xy[leg, 0])
+    y = xy[leg, 1] + t * (xy[leg + 1, 1] - xy[leg, 1])
     r, c = dem.xy_to_rowcol(x, y)
     # the 2x2 cells around each sample: conservative for any interpolation of the DEM
     r0, c0 = np.floor(r - 0.5).astype(np.int64), np.floor(c - 0.5).astype(np.int64)
-    hs = [model.heights(r0 + i, c0 + k) for i in (0, 1) for k in (0, 1)]
+    hs = np.stack([model.heights(r0 + i, c0 + k) for i in (0, 1) for k in (0, 1)])
     with np.errstate(all="ignore"):
-        h = np.nanmax(np.stack(hs), axis=0) if np.isfinite(np.stack(hs)).any() else np.full(n, np.nan)
-    return t, h
+        h = np.where(np.isfinite(hs).any(axis=0), np.nanmax(np.where(np.isfinite(hs), hs, -np.inf), axis=0),
+                     np.nan)
+    return list(zip(ts, np.split(h, np.cumsum(n)[:-1]), strict=True))
 
 
 def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int | None = None,
                algorithm: str = "astar", refine_to: int = 0, corridor: int = 3, agl: float = 60.0,
                climb_weight: float = 1.0, simplify: float | None = None, max_spacing: float = 500.0,
-               tile: int = 512, rough_level: int | None = None, progress=None) -> Plan:
+               tile: int = 256, rough_level: int | None = None, progress=None) -> Plan:
     """Plan a route from ``start_xy`` to ``goal_xy`` (planning-CRS metres) over ``dem``.
 
     Parameters
@@ -457,6 +475,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     if ends[0] == ends[1]:
         raise InputError("start and goal are in the same DEM cell")
     coarse = model.coarse(progress)
+    dem.check_heights(model.z_min, model.z_max)  # a Dem opened with check_heights=False: every cell
     t_coarse = time.perf_counter()
     vz = coarse.valid
     e_ref = model.e_ref
@@ -500,8 +519,7 @@ def plan_route(dem: Dem, start_xy, goal_xy, weights=DEFAULT_WEIGHTS, level: int 
     wxy = path_xy[wp]
     # leg terrain and altitudes
     legs = []
-    for i in range(len(wxy) - 1):
-        t, hh = leg_terrain(model, wxy[i], wxy[i + 1])
+    for i, (t, hh) in enumerate(legs_terrain(model, wxy)):
         legs.append({"t": t, "terrain": hh, "max": float(np.nanmax(hh)),
                      "length": float(np.hypot(*(wxy[i + 1] - wxy[i])))})
     leg_max = np.array([lg["max"] for lg in legs])

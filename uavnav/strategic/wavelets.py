@@ -8,10 +8,11 @@ custom :class:`pywt.Wavelet` from the coefficients in docs/method.md §1.1, for 
 The planner needs, per level ``j``, the approximation ``P_j f`` of the DEM ``f`` (all
 details finer than ``j`` set to zero) and the approximation error ``f - P_j f``, over
 windows of rasters of tens of thousands of cells a side. For that speed the same wavelet
-is also implemented by its lifting scheme (predict taps (-1, 9, 9, -1)/16, update taps
-(-1, 9, 9, -1)/32; the "Deslauriers-Dubuc (13,7)" filter), in numba. Both give the same
-``P_j f`` away from the array borders (tests pin this); at the borders the lifting code
-mirrors the signal about the first/last sample.
+is also computed as its lifting scheme's equivalent filters (predict taps (-1, 9, 9, -1)/16,
+update taps (-1, 9, 9, -1)/32, the "Deslauriers-Dubuc (13,7)" filter: a 13-tap analysis
+low-pass, a 7-tap interpolating synthesis) with OpenCV (:mod:`uavnav.strategic._lifting`).
+Both give the same ``P_j f`` away from the array borders (tests pin this); at the borders the
+fast path works on the signal mirrored about its first/last sample.
 
 Arrays are (rows, cols); heights in metres. Level ``j`` has cells of ``2**j`` fine cells
 a side; its approximation coefficients ``s_j`` sit on the fine samples ``2**j * k``.
@@ -23,13 +24,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from uavnav.strategic._lifting import (
-    _analysis_cols,
-    _analysis_rows,
-    _block_stats,
-    _synthesis_cols,
-    _synthesis_rows,
-)
+from uavnav.strategic import _lifting
+from uavnav.strategic._lifting import _block_stats
 
 if TYPE_CHECKING:
     import pywt
@@ -46,7 +42,7 @@ REC_HI = (-1.0) ** _K * DEC_LO
 
 def pseudocoiflet44() -> pywt.Wavelet:
     """The pseudocoiflet (4,4) as a ``pywt.Wavelet`` (biorthogonal, 14-tap filter bank)."""
-    import pywt  # the reference transform only (tests, figures): the planner uses _lifting
+    import pywt  # the reference transform only (tests, figures): the planner uses _lifting's filters
 
     w = pywt.Wavelet("pseudocoiflet44", filter_bank=[DEC_LO, DEC_HI, REC_LO, REC_HI])
     w.orthogonal = False
@@ -72,12 +68,12 @@ def approximation_pywt(f: np.ndarray, level: int, mode: str = "symmetric") -> np
 
 def analysis2d(f: np.ndarray) -> np.ndarray:
     """One 2D analysis level (rows then columns): (H, W) -> s (ceil(H/2), ceil(W/2))."""
-    return _analysis_cols(_analysis_rows(np.ascontiguousarray(f, np.float32)))
+    return _lifting.analysis2d(f)
 
 
 def synthesis2d(s: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """One 2D synthesis level with zero details: s -> (H, W) = ``shape``."""
-    return _synthesis_rows(_synthesis_cols(np.ascontiguousarray(s, np.float32), shape[0]), shape[1])
+    return _lifting.synthesis2d(s, shape)
 
 
 def approximations(f: np.ndarray, level: int) -> list[np.ndarray]:
@@ -180,19 +176,23 @@ def block_stats(f: np.ndarray, p: np.ndarray, pr: np.ndarray, valid: np.ndarray,
     """Per b x b block (edge blocks partial) over the valid cells: mean of ``p`` (the level-j
     model ``P_j f``), RMS of ``f - pr`` (the approximation error against ``pr = P_R f``) and
     whether every cell is valid; plus the sum of squared errors, the valid count and the
-    min / max of ``f`` (for normalisations). One pass, no temporaries.
+    min / max of ``f`` (for normalisations).
 
     Returns ``(z (Hb, Wb) f32, rough (Hb, Wb) f32, all_valid (Hb, Wb) bool, sum_e2, n, fmin, fmax)``.
     """
     if b == 1:  # full resolution: nothing to reduce
         e = np.abs(np.asarray(f, np.float32) - pr)
-        e2 = float(np.sum(np.square(e[valid], dtype=np.float64)))
-        fv = f[valid]
+        allv = bool(valid.all())
+        e2 = float(np.sum(np.square(e if allv else e[valid], dtype=np.float64)))
+        fv = f if allv else f[valid]
+        if allv and fv.size:
+            return (np.array(p, np.float32), e, valid.copy(), e2, int(fv.size), float(fv.min()),
+                    float(fv.max()))
         fmin, fmax = (float(fv.min()), float(fv.max())) if fv.size else (np.inf, -np.inf)
         return (np.where(valid, p, np.nan).astype(np.float32), np.where(valid, e, np.nan).astype(np.float32),
                 valid.copy(), e2, int(fv.size), fmin, fmax)
-    return _block_stats(np.ascontiguousarray(f, np.float32), np.ascontiguousarray(p, np.float32),
-                        np.ascontiguousarray(pr, np.float32), np.ascontiguousarray(valid), int(b))
+    return _block_stats(np.asarray(f, np.float32), np.asarray(p, np.float32), np.asarray(pr, np.float32),
+                        np.asarray(valid, bool), int(b))
 
 
 def levels_of_detail(f: np.ndarray, levels: list[int]) -> list[np.ndarray]:
