@@ -51,7 +51,8 @@ class Objective(ABC):
 def _accumulate(sums: dict[str, np.ndarray], name: str, weight: float, values) -> None:
     """``sums[name] += weight * values`` outside the +inf entries of ``values``, +inf on them."""
     values = np.asarray(values, dtype=np.float64)
-    hard = np.isposinf(values)
+    # one reduction finds the usual case, a term with no +inf (or NaN), without a mask
+    hard = None if values.size == 0 or np.isfinite(values.max()) else np.isposinf(values)
     acc = sums.get(name)
     if acc is None:
         acc = np.zeros(values.shape)
@@ -65,7 +66,8 @@ def _accumulate(sums: dict[str, np.ndarray], name: str, weight: float, values) -
         if weight != 0.0:
             with np.errstate(invalid="ignore"):  # inf - inf on hard entries, overwritten below
                 acc += weight * values
-    acc[hard] = np.inf
+    if hard is not None:
+        acc[hard] = np.inf
 
 
 class WeightedSum(Objective):

@@ -152,11 +152,20 @@ class AltitudeObjective(CellTerm):
     def __init__(self, agl: float, per: str = "metre"):
         super().__init__(per)
         self.agl = float(agl)
+        # the field depends on the grid and the ground only: kept for the next evaluation on
+        # the same (a replanning loop evaluates the objective on every new map)
+        self._memo: tuple[tuple, np.ndarray] | None = None
 
     def value(self, ctx):
+        key = (ctx.spec, ctx.ground.shape, ctx.ground.tobytes())
+        if self._memo is not None and self._memo[0] == key:
+            return self._memo[1]
         hag = ctx.spec.z_centers()[:, None, None] - ctx.ground[None]
         dev = np.abs(hag - self.agl)
-        return np.where(np.isfinite(dev), dev, 0.0)
+        out = np.where(np.isfinite(dev), dev, 0.0)
+        out.flags.writeable = False
+        self._memo = (key, out)
+        return out
 
 
 class ExplorationObjective(CellTerm):

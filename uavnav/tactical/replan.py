@@ -84,6 +84,7 @@ class Replanner:
         self.ground = ground
         self.alpha, self.slip, self.tol = alpha, slip, tol
         self.current = 0
+        self._objectives: dict[int, object] = {}
         self.solution: Solution | None = None
         self.spec: GridSpec | None = None
 
@@ -110,7 +111,9 @@ class Replanner:
         leg = self.legs[li]
         ground = self.ground if self.ground.shape == spec.shape[1:] else ground_from_prior(risk, spec)
         ctx = PlanContext(risk=risk, spec=spec, ground=ground)
-        fields = cost_fields(self.objective_for_leg(leg), ctx)
+        if li not in self._objectives:  # one objective per leg: its terms keep what does not change
+            self._objectives[li] = self.objective_for_leg(leg)
+        fields = cost_fields(self._objectives[li], ctx)
         start = point_to_cell(spec, position)
         prev = self.solution
         old_cells = None

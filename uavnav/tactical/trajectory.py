@@ -73,17 +73,17 @@ class SafetyMap:
     def line_cost(self, pts: np.ndarray) -> float:
         """``int (node / cell + rate) ds`` along the polyline ``pts`` (n, 3), exact per cell."""
         pts = np.asarray(pts, float)
-        total = 0.0
-        for a, b in zip(pts[:-1], pts[1:], strict=True):
-            kij, length = traverse(self.spec, a, b)
-            if not len(length):
-                continue
-            kij = np.clip(kij, 0, np.array(self.spec.shape) - 1)
-            idx = tuple(kij.T)
-            node = 0.0 if self.node is None else self.node[idx] / self.spec.cell
-            rate = 1.0 if self.rate is None else self.rate[idx]
-            total += float(np.sum((node + rate) * length))
-        return total
+        pairs = zip(pts[:-1], pts[1:], strict=True)
+        return float(sum(self.cells_cost(*traverse(self.spec, a, b)) for a, b in pairs))
+
+    def cells_cost(self, kij: np.ndarray, length: np.ndarray) -> float:
+        """``sum (node / cell + rate) * length`` over the cells (m, 3) of a traversal (m,) m."""
+        if not len(length):
+            return 0.0
+        idx = tuple(np.clip(kij, 0, np.array(self.spec.shape) - 1).T)
+        node = 0.0 if self.node is None else self.node[idx] / self.spec.cell
+        rate = 1.0 if self.rate is None else self.rate[idx]
+        return float(np.sum((node + rate) * length))
 
 
 def traverse(spec: GridSpec, p0, p1) -> tuple[np.ndarray, np.ndarray]:
@@ -125,7 +125,7 @@ def _samples(p0: np.ndarray, p1: np.ndarray, step: float) -> np.ndarray:
 
 def segment_ok(sm: SafetyMap, p0, p1, min_clear: float, max_cost: float) -> bool:
     """Whether the straight segment p0 -> p1 passes the shortcut tests (a)-(c) of the module doc."""
-    kij, _ = traverse(sm.spec, p0, p1)
+    kij, length = traverse(sm.spec, p0, p1)
     if not sm.spec.contains_index(kij).all():
         return False
     idx = tuple(kij.T)
@@ -133,7 +133,7 @@ def segment_ok(sm: SafetyMap, p0, p1, min_clear: float, max_cost: float) -> bool
         return False
     if np.any(sm.clearance[idx] < min_clear - 1e-9):
         return False
-    return sm.line_cost(np.array([p0, p1])) <= max_cost * (1 + 1e-9) + 1e-9
+    return sm.cells_cost(kij, length) <= max_cost * (1 + 1e-9) + 1e-9
 
 
 def shortcut(points: np.ndarray, sm: SafetyMap) -> np.ndarray:
