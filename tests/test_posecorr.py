@@ -172,3 +172,57 @@ def test_an_imu_without_orientation_still_gives_its_gyro_and_no_heading_fix():
         assert odo.heading is None and odo.q_map is None
         info = odo.fusion
     assert info["gyro_weight"] is not None and info["gyro_weight"] > 0.3
+
+
+def _short_flight(seed: int, duration: float):
+    """A straight, gently rocking flight: odometry (50 Hz, white attitude error 2 mrad, twist
+    with white noise) and an IMU gyro (100 Hz) with a constant bias of several mrad/s."""
+    from uavnav.io.logseries import ImuSeries, OdometrySeries
+
+    rng = np.random.default_rng(seed)
+    to = np.arange(0.0, duration, 0.02)
+    ti = np.arange(-0.05, duration + 0.05, 0.01)
+
+    def euler(t):
+        return np.column_stack([0.2 + 0.05 * t, 0.02 * np.sin(1.3 * t), 0.03 * np.cos(0.9 * t)])
+
+    def rate(t, h=1e-4):  # body rates of the true attitude (numerical derivative)
+        r0, r1 = Rotation.from_euler("ZYX", euler(t - h)), Rotation.from_euler("ZYX", euler(t + h))
+        return (r0.inv() * r1).as_rotvec() / (2 * h)
+
+    true_o = Rotation.from_euler("ZYX", euler(to))
+    q_o = (Rotation.from_rotvec(rng.normal(0, 0.002, (to.size, 3))) * true_o).as_quat()
+    v = np.tile([7.0, 0.0, 0.0], (to.size, 1))
+    p = np.cumsum(true_o.apply(v) * 0.02, axis=0)
+    twist = np.column_stack([v + rng.normal(0, 0.05, v.shape), rate(to) + rng.normal(0, 0.006, v.shape)])
+    bias = np.array([0.005, -0.004, 0.003])
+    w_imu = rate(ti) + bias + rng.normal(0, 0.006, (ti.size, 3))
+    odom = OdometrySeries(to, p, q_o, twist=twist)
+    imu = ImuSeries(ti, np.full((ti.size, 4), np.nan), np.full(ti.size, np.nan), w_imu)
+    return odom, imu, true_o
+
+
+@pytest.mark.parametrize("duration, bound", [(2.0, 0.05e-3), (8.0, 0.014e-3)])
+def test_twist_fusion_has_no_rotation_bias_on_short_flights(duration, bound):
+    """The frame-to-frame rotation the depth stage uses carries no systematic error:
+    neither the gyro bias (estimated over the samples the flight has, not padded by its
+    first and last interval) nor the first logged attitude's white error (pulled out over
+    the filter's first tau seconds). Before the fix, a 2 s flight had a mean error of
+    0.05-0.15 mrad per 56 ms (depth -25 % at 300-500 m on the suite's world 05).
+
+    Measured over 12 flights, RMS of the per-flight mean error: 2 s 0.077 -> 0.033 mrad,
+    8 s 0.020 -> 0.008 mrad; what is left is the attitude's random walk over the flight
+    (the mean of the increments telescopes to (e(T) - e(0)) / N) and the bias estimate's
+    own noise."""
+    from uavnav.vision.odometry_filters import fuse_twist
+
+    biases = []
+    for seed in range(12):
+        odom, imu, true_o = _short_flight(seed, duration)
+        fused = fuse_twist(odom, imu, tau=2.0)
+        q = Rotation.from_quat(fused.q)
+        k = 3  # about one camera frame at 18 Hz
+        est = (q[:-k].inv() * q[k:]).as_rotvec()
+        ref = (true_o[:-k].inv() * true_o[k:]).as_rotvec()
+        biases.append(np.mean(est - ref, axis=0))
+    assert np.sqrt(np.mean(np.square(biases))) < bound

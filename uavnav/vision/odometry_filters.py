@@ -155,8 +155,12 @@ def fuse_gyro(odom: OdometrySeries, imu: ImuSeries, w_mid: np.ndarray,
     d = np.where(inside[:, None], w_imu - w_mid, np.nan)
     k = max(int(round(bias_window / float(np.median(dt)))), 3)
     dd = np.where(np.isfinite(d), d, 0.0)
-    cnt = uniform_filter1d(np.isfinite(d[:, 0]).astype(float), k, mode="nearest")
-    bias = uniform_filter1d(dd, k, axis=0, mode="nearest") / np.maximum(cnt, 1e-9)[:, None]
+    # the mean of the samples inside the window (zero-padded sums over zero-padded counts):
+    # padding by the edge values ("nearest") would weigh the first and last intervals'
+    # noise as much as the whole flight when the flight is shorter than the window
+    # (world 05 of the suite, 2.2 s: bias off by 2-5 mrad/s, depth -25 % at 300-500 m)
+    cnt = uniform_filter1d(np.isfinite(d[:, 0]).astype(float), k, mode="constant", cval=0.0)
+    bias = uniform_filter1d(dd, k, axis=0, mode="constant", cval=0.0) / np.maximum(cnt, 1e-9)[:, None]
 
     def white_var(x):  # per-sample white-noise variance from second differences
         d2 = np.diff(x, 2, axis=0)
@@ -226,9 +230,9 @@ def fuse_twist(odom: OdometrySeries, imu: ImuSeries | None = None, tau: float = 
     dq = Rotation.from_rotvec(w_mid * dt[:, None]).as_quat()
     p = np.empty_like(p_o)
     q = np.empty_like(q_o)
-    p[0], q[0] = p_o[0], q_o[0]
     alpha = np.clip(dt / tau, 0.0, 1.0)
-    qc = q_o[0].copy()
+    qc = _initial_attitude(q_o, dq, t, tau)
+    p[0], q[0] = p_o[0], qc
     pc = p_o[0].copy()
     p_dr = np.empty_like(p_o)
     p_dr[0] = p_o[0]
@@ -246,6 +250,28 @@ def fuse_twist(odom: OdometrySeries, imu: ImuSeries | None = None, tau: float = 
         pc = (1 - a) * pm + a * p_o[i + 1]
         p[i + 1], q[i + 1] = pc, qc
     return TwistFusion(p, q, p_dr, _fusion_info(odom, dt, alpha, gyro))
+
+
+def _initial_attitude(q_o: np.ndarray, dq: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
+    """Start of the complementary filter: the logged attitudes of the first ``tau`` s, averaged.
+
+    Each logged attitude q_o[j] is carried back to the first stamp with the twist's
+    increments (q_o[j] dq_{j-1}^-1 ... dq_0^-1) and the rotations are averaged. Started
+    from the first logged attitude alone, the filter would pull its white error e0 out
+    over the first tau seconds, a rotation of alpha e0 per sample in the same direction
+    every frame: a bias of the frame-to-frame motion that the depth stage turns into a
+    range bias (world 05 of the suite, 2.2 s flown, 0.07 mrad per frame, -15 % depth at
+    300-500 m).
+    """
+    m = int(np.searchsorted(t, t[0] + tau, side="right"))
+    m = min(max(m, 1), t.size)
+    delta = Rotation.identity()
+    back = [Rotation.from_quat(q_o[0])]
+    for j in range(1, m):
+        delta = delta * Rotation.from_quat(dq[j - 1])
+        back.append(Rotation.from_quat(q_o[j]) * delta.inv())
+    q0 = Rotation.concatenate(back).mean().as_quat()
+    return q0 if np.dot(q0, q_o[0]) >= 0 else -q0
 
 
 def _fusion_info(odom: OdometrySeries, dt: np.ndarray, alpha: np.ndarray, gyro: dict | None) -> dict:
