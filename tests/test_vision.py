@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from uavnav.errors import ConfigError
 from uavnav.io.flightlog import open_log
@@ -67,16 +68,22 @@ def test_odometry_conditioning_leaves_the_log_as_read(samples):
         np.testing.assert_array_equal(log.odometry.q, q_raw)
         assert odo.fusion is not None and odo.heading is not None and odo.p_motion is not None
         assert len(odo.notes) == 2 and "twist" in odo.notes[0] and "heading" in odo.notes[1]
-        assert all(not a.flags.writeable for a in (odo.p, odo.q, odo.q_map, odo.p_motion, odo.cov))
+        assert all(not a.flags.writeable for a in (odo.p, odo.q, odo.q_map, odo.p_motion, odo.q_motion,
+                                                   odo.cov))
         stamps = log.odometry.t[10:-10:25]
         T_map, _cov, ok = odo.pose_at(stamps)
         T_mot = odo.motion_pose_at(stamps)
         T_raw, _, _ = raw.pose_at(stamps)
         assert ok.all()
-        # the map pose carries the heading correction, the motion pose does not
+        # the map pose carries the heading correction; the motion pose is the twist's dead
+        # reckoning (no heading correction, no pull towards the logged attitude): over
+        # 0.5 s its rotation agrees with the fused pose's within the attitude noise
         T_nohead, _, _ = odo.pose_at(stamps, map_heading=False)
-        np.testing.assert_array_equal(T_mot[:, :3, :3], T_nohead[:, :3, :3])
         assert np.abs(T_map[:, :3, :3] - T_nohead[:, :3, :3]).max() > 1e-6
+        r_mot = np.linalg.inv(T_mot[:-1, :3, :3]) @ T_mot[1:, :3, :3]
+        r_fus = np.linalg.inv(T_nohead[:-1, :3, :3]) @ T_nohead[1:, :3, :3]
+        d_rel = Rotation.from_matrix(np.einsum("nji,njk->nik", r_mot, r_fus)).magnitude()
+        assert d_rel.max() < 2e-3 and np.abs(T_mot[:, :3, :3] - T_nohead[:, :3, :3]).max() > 1e-6
         # fused poses stay within the odometry's noise of the logged ones
         assert np.abs(T_map[:, :3, 3] - T_raw[:, :3, 3]).max() < 0.5
         assert raw.motion_sigma is None and odo.motion_sigma[0] > 0

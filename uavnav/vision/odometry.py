@@ -84,6 +84,9 @@ class Odometry:
     p_motion : (N, 3) float or None
         Positions dead reckoned with the twist (only differences between nearby stamps
         are meaningful); None: the frame-to-frame motion uses ``p``.
+    q_motion : (N, 4) float or None
+        Attitudes dead reckoned with the (gyro-fused) twist rates alone, for the
+        frame-to-frame rotation; None: it uses ``q``.
     cov : (N, 6, 6) float32 or None
         Pose covariance [x, y, z, roll, pitch, yaw] (m^2, rad^2); its yaw variance is
         the heading fit's when the heading was corrected.
@@ -107,6 +110,7 @@ class Odometry:
     fusion: dict | None = None
     heading: dict | None = None
     notes: tuple[str, ...] = ()
+    q_motion: np.ndarray | None = None
 
     @classmethod
     def as_logged(cls, odom: OdometrySeries) -> Odometry:
@@ -139,17 +143,16 @@ class Odometry:
             Window (s) of the heading-drift fit; 0 = off.
         """
         f_t, f_r = MOTION_SIGMA_FLOOR
-        p, q, p_motion = odom.p, odom.q, None
+        p, q, p_motion, q_motion = odom.p, odom.q, None, None
         fused = fuse_twist(odom, imu if imu_gyro else None, tau) if tau > 0 else None
         info = None
         if fused is not None:
-            p, q, p_motion, info = fused.p, fused.q, fused.p_dr, fused.info
+            p, q, p_motion, q_motion, info = fused.p, fused.q, fused.p_dr, fused.q_dr, fused.info
         if info is not None and np.isfinite(info["lin"]) and np.isfinite(info["pos"]):
-            n = max(image_dt / info["dt"], 1.0)
-            # depth uses the dead-reckoned translation (twist integral) and the fused
-            # attitude (twist integral pulled towards the pose)
+            # depth uses the motion dead reckoned with the twist alone: its rate and
+            # velocity noise integrated over the image interval
             st = np.sqrt(info["lin"] ** 2 * info["dt"] * image_dt)
-            sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt + (info["alpha"] * info["att"]) ** 2 * n)
+            sr = np.sqrt(info["ang"] ** 2 * info["dt"] * image_dt)
             note = f"odometry pose fused with its twist (tau {tau:g} s)"
             if info.get("gyro_weight") is not None:
                 note += f"; angular rate averaged with the IMU gyro (weight {info['gyro_weight']:.2f})"
@@ -183,7 +186,8 @@ class Odometry:
         def ro(a):
             return None if a is None else frozen_array(a)
 
-        return cls(odom.t, ro(p), ro(q), ro(q_map), ro(p_motion), ro(cov), sigma, info, heading, tuple(notes))
+        return cls(odom.t, ro(p), ro(q), ro(q_map), ro(p_motion), ro(cov), sigma, info, heading, tuple(notes),
+                   ro(q_motion))
 
     # ------------------------------------------------------------------ poses
 
@@ -217,18 +221,21 @@ class Odometry:
     def motion_pose_at(self, stamps) -> np.ndarray:
         """T_dr_base (N, 4, 4) in a dead-reckoning frame, for relative motion.
 
-        Positions integrated from the twist (``p_motion``), orientation as in
-        :meth:`pose_at` but without the heading correction (which fixes the absolute
-        heading for the map; the frame-to-frame rotation is the odometry's). Only
-        differences between nearby stamps are meaningful. Without ``p_motion`` this is
-        :meth:`pose_at`'s pose with ``map_heading=False``.
+        Positions and orientations integrated from the twist (``p_motion``,
+        ``q_motion``), without the pull towards the logged pose or the heading
+        correction (which fix the absolute attitude for the map and would pass its
+        slow drift on to the frame-to-frame rotation). Only differences between nearby
+        stamps are meaningful. Without ``p_motion`` this is :meth:`pose_at`'s pose with
+        ``map_heading=False``.
         """
-        T, _cov, _ok = self.pose_at(stamps, map_heading=False)
+        T, _cov, ok = self.pose_at(stamps, map_heading=False)
         if self.p_motion is None:
             return T
         t = np.atleast_1d(np.asarray(stamps, float))
         for i in range(3):
             T[:, i, 3] = np.interp(t, self.t, self.p_motion[:, i])
+        if self.q_motion is not None and ok.any():
+            T[ok, :3, :3] = Slerp(self.t, Rotation.from_quat(self.q_motion))(t[ok]).as_matrix()
         return T
 
     def frames(self, log, max_frames: int | None = None) -> Iterator[PosedFrame]:

@@ -182,15 +182,16 @@ class TwistFusion:
     """The result of :func:`fuse_twist`.
 
     p : (N, 3) fused positions, m ENU; q : (N, 4) fused attitude base_link -> ENU;
-    p_dr : (N, 3) positions dead-reckoned with the twist and the fused attitude (only
-    their differences between nearby stamps are meaningful); info : the noise figures
-    (see :func:`fuse_twist`).
+    p_dr : (N, 3) positions and q_dr : (N, 4) attitudes dead-reckoned with the twist
+    alone (only their differences between nearby stamps are meaningful); info : the
+    noise figures (see :func:`fuse_twist`).
     """
 
     p: np.ndarray
     q: np.ndarray
     p_dr: np.ndarray
     info: dict
+    q_dr: np.ndarray | None = None
 
 
 def fuse_twist(odom: OdometrySeries, imu: ImuSeries | None = None, tau: float = 1.0) -> TwistFusion | None:
@@ -201,10 +202,13 @@ def fuse_twist(odom: OdometrySeries, imu: ImuSeries | None = None, tau: float = 
     logged pose with gain dt/tau (which carries the low-frequency truth). The
     frame-to-frame camera motion then has the twist's small error instead of the
     pose's white noise. With ``imu``, the twist's angular rate is averaged with the
-    IMU gyro's (:func:`fuse_gyro`). The translation is also dead reckoned with the
-    twist and the fused attitude (``p_dr``): its frame-to-frame steps are the
-    body-frame velocity integral, free of the pose's crab error (heading error x
-    track), which the positions keep at low frequency.
+    IMU gyro's (:func:`fuse_gyro`). The motion is also dead reckoned with the twist
+    alone (``q_dr``, ``p_dr``), for the frame-to-frame motion of the depth stage: its
+    steps are the body-frame rate and velocity integrals, free of the pose's crab error
+    (heading error x track) and of the pose's slow attitude drift, which the pull
+    towards the logged pose passes on (an odometry yaw drifting at 1.5 mrad/s put a
+    rotation bias of 0.06 mrad per frame, +12 % depth at 160-220 m, on the suite's
+    world 12).
 
     Returns
     -------
@@ -236,10 +240,14 @@ def fuse_twist(odom: OdometrySeries, imu: ImuSeries | None = None, tau: float = 
     pc = p_o[0].copy()
     p_dr = np.empty_like(p_o)
     p_dr[0] = p_o[0]
+    q_dr = np.empty_like(q_o)
+    q_dr[0] = qc
     for i in range(n - 1):  # a scalar recursion over odometry samples (not pixels)
         qm = _qmul(qc, dq[i])
         rm = _qrot(_qmul(qc, _qhalf(dq[i])), v_mid[i] * dt[i])
-        p_dr[i + 1] = p_dr[i] + rm
+        p_dr[i + 1] = p_dr[i] + _qrot(_qmul(q_dr[i], _qhalf(dq[i])), v_mid[i] * dt[i])
+        qd = _qmul(q_dr[i], dq[i])
+        q_dr[i + 1] = qd / np.sqrt(np.dot(qd, qd))
         pm = pc + rm
         qt = q_o[i + 1]
         if np.dot(qm, qt) < 0:
@@ -249,7 +257,7 @@ def fuse_twist(odom: OdometrySeries, imu: ImuSeries | None = None, tau: float = 
         qc /= np.sqrt(np.dot(qc, qc))
         pc = (1 - a) * pm + a * p_o[i + 1]
         p[i + 1], q[i + 1] = pc, qc
-    return TwistFusion(p, q, p_dr, _fusion_info(odom, dt, alpha, gyro))
+    return TwistFusion(p, q, p_dr, _fusion_info(odom, dt, alpha, gyro), q_dr)
 
 
 def _initial_attitude(q_o: np.ndarray, dq: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
