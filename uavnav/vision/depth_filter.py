@@ -131,10 +131,19 @@ DEFAULTS = dict(
                            # max_reference_lag frames back: the parallax a measurement sees
                            # no longer depends on the frame rate, speed, height or resolution
                            # (0 = always reference_lag). 10 px = the sample flight's lag 2
-    max_reference_lag=5,   # frames kept for the reference (memory: one pyramid each). Fit
-                           # half of the suite (world 01, 320x240 at 25 Hz, 6.7 m/s): cap 2 /
-                           # 5 / 10 -> coverage 36 / 54 / 63 %, 2-sigma calibration 98 / 93 /
-                           # 79 % (the motion error does not grow like sqrt(lag) at long lags)
+    motion_lag_exponent=1.0,  # the motion error of a measurement lag frames back, as
+                           # motion_sigma * lag**this: 0.5 is the random walk of the motion
+                           # errors over the lag; 1.0 also counts the overlap of consecutive
+                           # measurements' intervals (lag - 1 of lag shared: correlated
+                           # errors the Kalman filter would fuse as independent). Fit half of
+                           # the suite at max_reference_lag 10: 0.75 puts world 05 at 83.8 %
+                           # 2-sigma calibration, 1.0 all five of 01/05/07/09/11 in 90-98 %
+    max_reference_lag=10,  # frames kept for the reference (memory: one pyramid each). Fit
+                           # half of the suite (motion_lag_exponent 1): cap 5 / 10 / 20 ->
+                           # coverage 01 52 / 59 / 61 %, 05 12 / 25 / 26 %, 11 68 / 75 / 76 %;
+                           # calibration 01 95.9 / 92.9 / 89.5 %, 05 95.3 / 92.4 / 91.8 %.
+                           # (Before, with the random-walk exponent 0.5 and the rotation bias
+                           # of the odometry since removed, 10 put world 01 at 79 %)
 )
 
 
@@ -453,8 +462,10 @@ class DepthEstimator:
         t3 = time.perf_counter()
         self._add_time("measure", t3 - t2)
         m = solver.last
-        # the frame-to-frame motion errors add up over the lag like a random walk
-        ms = np.sqrt(lag_used) * np.asarray(p["motion_sigma"], float)
+        # the frame-to-frame motion errors add up over the lag like a random walk, and the
+        # measurements of consecutive frames share lag - 1 of those intervals: the filter
+        # fuses them as independent, so the motion term is inflated by their overlap
+        ms = float(lag_used) ** float(p["motion_lag_exponent"]) * np.asarray(p["motion_sigma"], float)
         var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho), float(ms[0]), float(ms[1]))
         var_m = var_m.astype(np.float32)
         meas_ok = np.isfinite(m.rho) & np.isfinite(var_m) & (var_m > 0)
