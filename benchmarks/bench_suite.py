@@ -12,9 +12,11 @@ Per world (``uavnav simulate --list-scenarios``):
    with R > 0.8, false alarms = free cells seen in >= 3 frames ending with R > 0.8).
 
 Columns: depth median relative error on the pixels with sigma/Z < 10 %, coverage (fraction
-of pixels with sigma/Z < 10 %) and 2-sigma calibration (fraction of pixels with an estimate
-whose error is < 2 sigma), pooled over the frames after the first five (the depth filter's
-warm-up), against the true depth rendered for the pipeline's undistorted pinhole; map
+of the pixels that see a surface, i.e. have a finite true depth, with sigma/Z < 10 %; the
+sky has no depth to estimate: up to 39 % of a frame on the low-pitch worlds), the same over
+all pixels (cov_all, sky included), and 2-sigma calibration (fraction of pixels with an
+estimate whose error is < 2 sigma), pooled over the frames after the first five (the depth
+filter's warm-up), against the true depth rendered for the pipeline's undistorted pinhole; map
 detection / false alarms; frames registered to the DEM by the terrain navigation; the
 median position error of the corrected camera pose against the truth (m, 3-D, second half of
 the flight) and of the uncorrected odometry pose; frames/s of the vision stage (depth +
@@ -82,7 +84,7 @@ class DepthScore:
     def __init__(self, stride: int = 3):
         self.stride = stride
         self.rel_conf: list[np.ndarray] = []
-        self.n_pix = self.n_conf = self.n_fin = self.n_cal = 0
+        self.n_pix = self.n_surf = self.n_conf = self.n_fin = self.n_cal = 0
 
     def __call__(self, i, df, d_true) -> None:
         if i < WARMUP:
@@ -94,6 +96,7 @@ class DepthScore:
         err = np.abs(Z - Zt)
         conf = fin & (sig < 0.10 * Z)
         self.n_pix += Z.size
+        self.n_surf += int((np.isfinite(Zt) & (Zt > 0)).sum())
         self.n_fin += int(fin.sum())
         self.n_conf += int(conf.sum())
         self.n_cal += int((err[fin] < 2 * sig[fin]).sum())
@@ -102,7 +105,8 @@ class DepthScore:
     def figures(self) -> dict:
         rel = np.concatenate(self.rel_conf) if self.rel_conf else np.zeros(0)
         return {"med": float(np.median(rel)) if rel.size else float("nan"),
-                "cov": self.n_conf / max(self.n_pix, 1), "cal": self.n_cal / max(self.n_fin, 1)}
+                "cov": self.n_conf / max(self.n_surf, 1), "cov_all": self.n_conf / max(self.n_pix, 1),
+                "cal": self.n_cal / max(self.n_fin, 1)}
 
 
 def score_world(name: str, wdir: str, fresh: bool, params: dict, terrain_params: dict,
@@ -156,12 +160,13 @@ def _fmt(r: dict) -> str:
     def pct(v):
         return f"{100 * v:6.1f}" if np.isfinite(v) else "   nan"
 
-    return (f"{r['name']:18s} {r['half']:5s} {pct(r['med'])} {pct(r['cov'])} {pct(r['cal'])}   "
+    return (f"{r['name']:18s} {r['half']:5s} {pct(r['med'])} {pct(r['cov'])} {pct(r['cov_all'])} "
+            f"{pct(r['cal'])}   "
             f"{pct(r['det'])} {pct(r['fa'])} {r['n_obst']:6d}   {r['registered']:4d}/{r['frames']:<4d}"
             f" {r['err_corr']:6.2f} {r['err_odom']:6.2f} {r['fps']:6.1f}")
 
 
-HEADER = ("world              half   med%   cov%   cal%     det%   fa%  cells    registered"
+HEADER = ("world              half   med%   cov% c_all%   cal%     det%   fa%  cells    registered"
           "  err_m odom_m  fps")
 
 
@@ -174,7 +179,7 @@ def _misses(r: dict) -> list[str]:
     if not r["med"] <= 0.03:
         out.append(f"depth error {100 * r['med']:.2f} % > 3 %")
     if not r["cov"] >= 0.50:
-        out.append(f"coverage {100 * r['cov']:.1f} % < 50 %")
+        out.append(f"coverage {100 * r['cov']:.1f} % < 50 % (of the pixels that see a surface)")
     if not 0.90 <= r["cal"] <= 0.98:
         out.append(f"calibration {100 * r['cal']:.1f} % outside 90-98 %")
     return out
@@ -183,7 +188,7 @@ def _misses(r: dict) -> list[str]:
 def summary(rows: list[dict]) -> list[str]:
     """Median and worst per column, per half and over all worlds."""
     lines = []
-    worse_low = ("cov", "det", "registered")  # smaller is worse
+    worse_low = ("cov", "cov_all", "det", "registered")  # smaller is worse
     for tag, sel in (("fit", [r for r in rows if r["half"] == "fit"]),
                      ("check", [r for r in rows if r["half"] == "check"]), ("all", rows)):
         if not sel:
