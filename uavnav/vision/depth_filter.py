@@ -331,7 +331,8 @@ def fuse(prior, rho_m, var_m, meas_ok, rho_max: float, gate: float):
     post = pi * lik_in / (pi * lik_in + (1 - pi) * lik_out)
     inlier = both & (post >= gate)
     outlier = both & ~inlier
-    rho_u, p_u = kalman_update(rho_p, p_p, rho_m, var_m)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # kept only where inlier
+        rho_u, p_u = kalman_update(rho_p, p_p, rho_m, var_m)
     rho_n = np.where(inlier, rho_u, rho_p)
     p_n = np.where(inlier, p_u, p_p)
     # Beta counts with forgetting: an outlier halves the inlier record, so a state

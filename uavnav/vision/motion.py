@@ -131,7 +131,8 @@ def pose_variance(x, y, gx, gy, rho, sigma_t: float, sigma_r: float) -> np.ndarr
     b1 = -(1 + x * x) * gx - x * y * gy
     b2 = y * gx - x * gy
     bt2 = b0 * b0 + b1 * b1 + b2 * b2                          # |B^T g|^2
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # no parallax (g -> 0, e.g. hovering): the variance is infinite, not an error
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         return (rho * rho * sigma_t**2 * at2 + sigma_r**2 * bt2) / (g2 * g2)
 
 
