@@ -33,8 +33,9 @@ solve over a sub-sampled set of pixels with usable depth, with
   ``scale_sigma``) solved jointly and discarded. Off by default: the points' ranges and
   directions vary too little within one frame to separate k from the offset (measured:
   the corrected position's error doubled on both benchmark flights);
-* no registration during the first ``warmup`` seconds: the odometry's drift starts at
-  zero and the depth filter is still converging.
+* no registration during the first ``warmup`` seconds (0.25): the odometry's drift starts
+  at zero and the depth filter's first frames are the least converged; the σ gate above
+  already keeps what has not converged out, so the wait is short.
 
 The corrected pose is the odometry's translated by o; its position covariance becomes
 the filter's plus ``floor``² (the DEM's unmodelled error). Frames: map frame (x easting,
@@ -111,6 +112,13 @@ class TerrainNavigator:
         Prior 1-sigma of the per-frame depth scale error (dimensionless); 0 = not estimated.
     warmup : float
         Seconds from the first frame before registering (prediction only until then).
+        0.25, fitted on the fit half of the scenario suite (``--terrain-param warmup=W``):
+        W = 1 / 0.5 / 0.25 / 0 registered 215 / 227 / 233 / 233 of world 01's 240 frames,
+        9 / 23 / 29 / 29 of 03's 78, 27 / 38 / 44 / 48 of 07's 50, 21 / 33 / 35 / 35 of 11's
+        46, corrected position error 01 0.22 / 0.20 / 0.20 / 0.20 m, 03 0.28 / 0.17 / 0.17 /
+        0.17, 07 0.25 / 0.22 / 0.17 / 0.17, 11 0.33 / 0.22 / 0.21 / 0.21 (05, 09 unchanged).
+        Check half, 1 -> 0.25: 06 registered 11 -> 32 of 40, error 0.77 -> 0.32 m, its map
+        detection 88.9 -> 90.7 %; 02 210 -> 232 of 240; 04 59 -> 73 of 78.
     max_tilt : float
         Degrees: only points whose surface normal is within this of the vertical are
         registered (0: all).
@@ -120,7 +128,7 @@ class TerrainNavigator:
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
                  max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 40,
                  initial_sigma: float | tuple[float, float, float] = 0.1,
-                 scale_sigma: float = 0.0, warmup: float = 1.0,
+                 scale_sigma: float = 0.0, warmup: float = 0.25,
                  use_odometry_cov: bool = False, max_tilt: float = 30.0):
         if (stride is not None and stride < 1) or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
             raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
