@@ -462,3 +462,70 @@ def test_shiftable_windows_pick_the_best_fitting_neighbour():
     r, v, c = shiftable_windows(rho, var, chi2, 3)
     assert r[3, 3] == rho[3, 6]
     assert np.array_equal(shiftable_windows(rho, var, chi2, 0)[0], rho)
+
+
+def test_rotation_jacobian_matches_finite_differences_of_the_warp():
+    # d(warped intensity)/d delta = grad I0 . d(u0, v0)/d delta, checked on the warp itself
+    from uavnav.vision.direct import DirectSolver, _rotvec_matrix
+    from uavnav.vision.pyramid import Level
+
+    K = np.array([[220.0, 0, 119.5], [0, 220.0, 89.5], [0, 0, 1]])
+    R = Rotation.from_rotvec([0.02, -0.01, 0.03]).as_matrix()
+    T = np.array([0.3, 0.2, 0.8])
+    lev = Level(0, np.zeros((180, 240), np.float32), np.zeros((180, 240), np.float32), K)
+    solver = DirectSolver(R, T, {}, [], {}, 1)
+    rng = np.random.default_rng(1)
+    rho = (1 / rng.uniform(10, 60, (180, 240))).astype(np.float32)
+    geo = solver._geometry(lev)
+    u0, v0, _, _ = solver._warp(lev, geo, rho)
+    ones, zeros = np.ones_like(rho), np.zeros_like(rho)
+    h = 1e-3  # central differences in float32 pixels: truncation ~h^2, rounding ~1e-5 / h
+
+    def warped(e):
+        moved = DirectSolver(_rotvec_matrix(e) @ R, _rotvec_matrix(e) @ T, {}, [], {}, 1)
+        np.testing.assert_allclose(moved.b, solver.b, atol=1e-12)  # the baseline is kept
+        u, v, _, _ = moved._warp(lev, moved._geometry(lev), rho)
+        return u.astype(np.float64), v.astype(np.float64)
+
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        (up, vp), (um, vm) = warped(e), warped(-e)
+        du = solver.rotation_jacobian(lev, geo, rho, ones, zeros)[k]  # gradient (1, 0): du/d delta
+        dv = solver.rotation_jacobian(lev, geo, rho, zeros, ones)[k]
+        np.testing.assert_allclose(du, (up - um) / (2 * h), rtol=1e-3, atol=0.05)
+        np.testing.assert_allclose(dv, (vp - vm) / (2 * h), rtol=1e-3, atol=0.05)
+        assert np.abs(du).max() > 100 or np.abs(dv).max() > 100  # ~f pixels per rad: not trivial
+
+
+@pytest.mark.parametrize("t_cam", [(0.3, 0.2, 0.8), (0.0, 0.0, 1.0)])
+def test_rotation_refinement_removes_an_odometry_rotation_error(t_cam):
+    # the given rotation is 2 mrad off about the camera's y axis and 1 mrad about x / z:
+    # without refinement that is a 7-14 % depth bias on this pair; the images recover the
+    # rotation (the inverse depth eliminated per window) and the depth is unbiased again
+    Z0 = 30.0
+    imgs, poses, K = _plane_images(Z0, t_cam, n=2, noise=2.0)
+    err = np.array([1e-3, 2e-3, -1e-3])
+    given = poses[1].copy()
+    given[:3, :3] = given[:3, :3] @ Rotation.from_rotvec(err).as_matrix()
+    Zt = Z0 - poses[1][2, 3]
+    out = {}
+    for refine in (False, True):
+        est = DepthEstimator(K, 240, 180, motion_sigma=(0.0, 3e-3), min_inliers=1, rotation_refine=refine)
+        est.update(imgs[0], poses[0])
+        res = est.update(imgs[1], given)
+        ok = np.isfinite(res.depth)
+        out[refine] = (np.median(np.abs(res.depth[ok] - Zt) / Zt), est.last_rotation)
+    assert out[False][0] > 0.05
+    assert out[True][0] < 0.035
+    np.testing.assert_allclose(out[True][1], err, atol=1e-4)
+    np.testing.assert_array_equal(out[False][1], 0.0)
+
+
+def test_rotation_is_not_refined_when_the_motion_is_exact():
+    # motion_sigma 0: the prior says the rotation is exact, so the images cannot move it
+    imgs, poses, K = _plane_images(30.0, (0.3, 0.2, 0.8), n=2, noise=2.0)
+    est = DepthEstimator(K, 240, 180, motion_sigma=(0.0, 0.0), min_inliers=1)
+    est.update(imgs[0], poses[0])
+    est.update(imgs[1], poses[1])
+    np.testing.assert_array_equal(est.last_rotation, 0.0)

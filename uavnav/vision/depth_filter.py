@@ -138,6 +138,13 @@ DEFAULTS = dict(
                            # errors the Kalman filter would fuse as independent). Fit half of
                            # the suite at max_reference_lag 10: 0.75 puts world 05 at 83.8 %
                            # 2-sigma calibration, 1.0 all five of 01/05/07/09/11 in 90-98 %
+    rotation_refine=True,  # refine the measurement's rotation from the images, the inverse
+                           # depth eliminated per window (uavnav.vision.rotation), prior: the
+                           # lag-grown motion_sigma[1]
+    rotation_max_level=2,  # ... at this pyramid level and the finer ones (not the coarsest)
+    rotation_steps=1,      # Gauss-Newton steps per level
+    rotation_info_scale=4.0,  # image information divided by this (correlated pixel errors)
+    rotation_huber=2.0,    # Huber threshold, sigmas of the depth-eliminated residual
     max_reference_lag=10,  # frames kept for the reference (memory: one pyramid each). Fit
                            # half of the suite (motion_lag_exponent 1): cap 5 / 10 / 20 ->
                            # coverage 01 52 / 59 / 61 %, 05 12 / 25 / 26 %, 11 68 / 75 / 76 %;
@@ -387,6 +394,7 @@ class DepthEstimator:
         self._cache: dict = {}
         self.timings: dict[str, float] = {}
         self.last_measurement: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_rotation = np.zeros(3)  # rad: the last measurement's rotation refinement
 
     @property
     def state(self):
@@ -455,7 +463,11 @@ class DepthEstimator:
             prior = self.predictor(self._state, Rp, Tp)
         t2 = time.perf_counter()
         self._add_time("predict", t2 - t1)
-        solver = DirectSolver(R, T, p, grad0, self._cache, n_levels=len(pyr1))
+        # the frame-to-frame motion errors add up over the lag like a random walk, and the
+        # measurements of consecutive frames share lag - 1 of those intervals: the filter
+        # fuses them as independent, so the motion term is inflated by their overlap
+        ms = float(lag_used) ** float(p["motion_lag_exponent"]) * np.asarray(p["motion_sigma"], float)
+        solver = DirectSolver(R, T, p, grad0, self._cache, n_levels=len(pyr1), rotation_sigma=float(ms[1]))
         init = None
         if prior is not None and p["init_from_prior"]:
             init = np.where(prior[2] >= 1, prior[0], np.nan).astype(np.float32)
@@ -463,10 +475,7 @@ class DepthEstimator:
         t3 = time.perf_counter()
         self._add_time("measure", t3 - t2)
         m = solver.last
-        # the frame-to-frame motion errors add up over the lag like a random walk, and the
-        # measurements of consecutive frames share lag - 1 of those intervals: the filter
-        # fuses them as independent, so the motion term is inflated by their overlap
-        ms = float(lag_used) ** float(p["motion_lag_exponent"]) * np.asarray(p["motion_sigma"], float)
+        self.last_rotation = solver.delta
         var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho), float(ms[0]), float(ms[1]))
         var_m = var_m.astype(np.float32)
         meas_ok = np.isfinite(m.rho) & np.isfinite(var_m) & (var_m > 0)

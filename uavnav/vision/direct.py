@@ -31,6 +31,7 @@ import numpy as np
 from uavnav.vision._depth_kernels import shiftable_kernel
 from uavnav.vision.motion import BINOMIAL5, BINOMIAL5_SQ, binomial_blur, pixel_grid, simoncelli_noise
 from uavnav.vision.pyramid import Level
+from uavnav.vision.rotation import rotation_normal_equations, solve_rotation
 
 INTERPOLATION = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "lanczos": cv2.INTER_LANCZOS4}
 
@@ -85,6 +86,12 @@ def _window_chi2(r, J, Jn, n, ok, rho):
     chi2 = (np.maximum(s_qq - n64 * n64 / d64, 0.0) /
             np.maximum(binomial_blur(ok.astype(np.float32)), 1e-3)).astype(np.float32)
     return chi2 / np.float32(1.0 - float(BINOMIAL5_SQ.sum()) ** 2)
+
+
+def _rotvec_matrix(v: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues), (3, 3)."""
+    R, _ = cv2.Rodrigues(np.asarray(v, np.float64).reshape(3, 1))
+    return R
 
 
 def shiftable_windows(rho: np.ndarray, var: np.ndarray, chi2: np.ndarray, shift: int):
@@ -160,9 +167,20 @@ class DirectSolver:
         Pixel grids per level, kept across frames.
     n_levels : int
         Levels of this frame's pyramids (the coarsest is initialised by a plane sweep).
+    rotation_sigma : float
+        1-sigma error (rad per axis) of R: with ``rotation_refine``, the prior of the
+        rotation refined from the images (:mod:`uavnav.vision.rotation`); 0 = R is exact.
+
+    Attributes
+    ----------
+    delta : (3,) float
+        Rotation (rad, current camera's frame) the images added to R: R = exp([delta]x) R_given.
+    rotation_cov : (3, 3) float
+        Its posterior covariance (rad^2); the prior's where it was not refined.
     """
 
-    def __init__(self, R, T, params: dict, grad0: list, cache: dict, n_levels: int):
+    def __init__(self, R, T, params: dict, grad0: list, cache: dict, n_levels: int,
+                 rotation_sigma: float = 0.0):
         self.R = np.asarray(R, float)
         self.T = np.asarray(T, float)
         self.b = self.R.T @ self.T
@@ -170,6 +188,9 @@ class DirectSolver:
         self.grad0 = grad0
         self.cache = cache
         self.n_levels = int(n_levels)
+        self.rotation_sigma = float(rotation_sigma)
+        self.delta = np.zeros(3)
+        self.rotation_cov = np.eye(3) * self.rotation_sigma**2
         self.last: DepthLevel | None = None
 
     def _geometry(self, lev: Level):
@@ -197,6 +218,59 @@ class DirectSolver:
         gx = (x0 * bz - bx) * inv
         gy = (y0 * bz - by) * inv
         return u0, v0, gx, gy
+
+    def rotation_jacobian(self, lev, geo, rho, wgx, wgy) -> np.ndarray:
+        """d (warped reference intensity) / d delta, (3, h, w) float32 (grey levels per rad).
+
+        A rotation delta of the current camera (R' = exp([delta]x) R, baseline R^T T kept)
+        turns the back-projected ray R'^T x~ into R^T (x~ - delta x x~); the chain rule
+        through the projection x0 = (a_x - rho b_x) / (a_z - rho b_z) and the reference
+        image's gradient (wgx, wgy: pixels) gives the intensity change.
+        """
+        x, y, ax, ay, az = geo
+        bx, by, bz = (float(v) for v in self.b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.float32(1.0) / (az - rho * bz)
+        x0 = (ax - rho * bx) * inv
+        y0 = (ay - rho * by) * inv
+        Rt = self.R.T
+        fx, fy = float(lev.K[0, 0]), float(lev.K[1, 1])
+        one, zero = np.float32(1.0), np.float32(0.0)
+        G = np.empty((3,) + x.shape, np.float32)
+        # e_k x (x, y, 1) for the three axes
+        for k, (cx, cy, cz) in enumerate(((zero, -one, y), (one, zero, -x), (-y, x, zero))):
+            da = [-(Rt[i, 0] * cx + Rt[i, 1] * cy + Rt[i, 2] * cz) for i in range(3)]
+            G[k] = wgx * (fx * (da[0] - x0 * da[2]) * inv) + wgy * (fy * (da[1] - y0 * da[2]) * inv)
+        return G
+
+    def _refine_rotation(self, lev: Level, geo, stack0, rho):
+        """One Gauss-Newton step of the rotation with the inverse depth eliminated per window."""
+        p = self.p
+        I1 = lev.image1
+        u0, v0, gx, gy = self._warp(lev, geo, rho)
+        inside = (u0 >= 0) & (u0 <= I1.shape[1] - 1) & (v0 >= 0) & (v0 <= I1.shape[0] - 1)
+        W = cv2.remap(stack0, u0, v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        w0, wgx, wgy = W[..., 0], W[..., 1], W[..., 2]
+        r = np.where(inside, w0 - I1, np.float32(np.nan))
+        J = wgx * (lev.K[0, 0] * gx) + wgy * (lev.K[1, 1] * gy)
+        n = simoncelli_noise(wgx * wgx + wgy * wgy, np.float32(p["sigma1"]), np.float32(p["sigma2"]))
+        G = self.rotation_jacobian(lev, geo, rho, wgx, wgy)
+        ok = np.isfinite(r) & np.isfinite(J) & np.isfinite(rho) & np.all(np.isfinite(G), axis=0)
+        r = np.where(ok, r, 0).astype(np.float32)
+        J = np.where(ok, J, 0).astype(np.float32)
+        n = np.where(ok, n, 1).astype(np.float32)
+        G = np.where(ok, G, 0).astype(np.float32)
+        H, g, pixels = rotation_normal_equations(r, J, G, n, ok, huber=float(p["rotation_huber"]))
+        fit = solve_rotation(H, g, self.rotation_sigma, float(p["rotation_info_scale"]), pixels,
+                             max_step=max(5.0 * self.rotation_sigma, 2e-3), current=self.delta)
+        self.rotation_cov = fit.cov
+        if fit.pixels == 0:
+            return geo
+        Rd = _rotvec_matrix(fit.delta)
+        self.R = Rd @ self.R
+        self.T = Rd @ self.T
+        self.delta = self.delta + fit.delta
+        return self._geometry(lev)
 
     def _scale(self, geo, rho):
         """Local magnification of the warp 0 -> 1, m = Z0 / Z1."""
@@ -247,6 +321,11 @@ class DirectSolver:
                 use_sweep = ~np.isfinite(rho) | (sweep_cost < 0.5 * cost)
                 rho = np.where(use_sweep, sweep, rho).astype(np.float32)
         rho = np.ascontiguousarray(rho, np.float32)
+        if (p["rotation_refine"] and self.rotation_sigma > 0 and not coarsest
+                and lev.index <= p["rotation_max_level"]):
+            for _ in range(int(p["rotation_steps"])):
+                geo = self._refine_rotation(lev, geo, stack0, rho)
+            x, y = geo[0], geo[1]
         n_iter = p["iterations"][min(lev.index, len(p["iterations"]) - 1)]
         final = lev.index == 0
         s1, s2 = np.float32(p["sigma1"]), np.float32(p["sigma2"])
