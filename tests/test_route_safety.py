@@ -39,7 +39,7 @@ def measured_leg_clearances(dem_path, route, assume_crs=None, step_px=0.05):
         for i in range(len(route.xy) - 1):
             a, b = route.xy[i], route.xy[i + 1]
             ex, ey = warp(route.crs, crs, [a[0], b[0]], [a[1], b[1]])
-            n_px = np.hypot(*np.subtract(inv * (ex[1], ey[1]), inv * (ex[0], ey[0])))
+            n_px = np.hypot(*np.subtract(inv @ (ex[1], ey[1]), inv @ (ex[0], ey[0])))
             s = np.linspace(0, 1, int(n_px / step_px) + 2)
             x, y = warp(route.crs, crs, a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]))
             x, y = np.asarray(x), np.asarray(y)
@@ -91,8 +91,8 @@ def test_legs_never_cross_a_nodata_wall(tmp_path):
     with rasterio.open(p, "w", driver="GTiff", width=120, height=120, count=1, dtype="float32",
                        crs="EPSG:32610", transform=t, nodata=-9999.0) as dst:
         dst.write(z, 1)
-    s = t * (10.5, 10.5)
-    g = t * (110.5, 15.5)
+    s = t @ (10.5, 10.5)
+    g = t @ (110.5, 15.5)
     res = run([p, "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}", "--coords-crs", "dem",
                "--agl", AGL, "-o", tmp_path / "r.geojson", "--simplify", "500"])
     assert res.exit_code == 0, res.output

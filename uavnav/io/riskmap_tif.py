@@ -59,9 +59,7 @@ def risk_colormap():
     """:data:`RISK_COLORS` as a matplotlib colour map (``vmin=0, vmax=1``), NaN transparent."""
     from matplotlib.colors import LinearSegmentedColormap
 
-    cmap = LinearSegmentedColormap.from_list("uavnav_risk", list(RISK_COLORS))
-    cmap.set_bad((0, 0, 0, 0))
-    return cmap
+    return LinearSegmentedColormap.from_list("uavnav_risk", list(RISK_COLORS)).with_extremes(bad=(0, 0, 0, 0))
 
 
 @dataclass
