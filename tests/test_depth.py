@@ -231,6 +231,22 @@ def test_pose_variance_matches_monte_carlo_of_the_motion_error():
     assert np.var(errs) == pytest.approx(var, rel=0.05)
 
 
+def test_pose_variance_with_an_anisotropic_rotation_covariance_matches_monte_carlo():
+    # after refinement from the images one axis keeps most of its error: the full covariance
+    rng = np.random.default_rng(5)
+    x, y, rho = 0.2, -0.1, 0.05
+    A, B = motion_field_matrices(x, y)
+    g = A @ np.array([1.0, 0.2, 0.5])
+    L = np.array([[1e-3, 0, 0], [4e-4, 2e-4, 0], [-3e-4, 1e-4, 5e-5]])
+    C = L @ L.T
+    dw = rng.normal(size=(20000, 3)) @ L.T
+    errs = (dw @ B.T) @ g / (g @ g)
+    var = pose_variance(x, y, g[0], g[1], rho, 0.0, 0.0, rotation_cov=C)
+    assert np.var(errs) == pytest.approx(var, rel=0.05)
+    iso = pose_variance(x, y, g[0], g[1], rho, 0.0, 1e-3)
+    assert var < 0.8 * iso  # not the isotropic figure of the largest axis
+
+
 def test_pyramid_intrinsics_follow_pyrdown():
     img = np.zeros((64, 80), np.float32)
     img[31, 40] = 1000.0
@@ -491,8 +507,8 @@ def test_rotation_jacobian_matches_finite_differences_of_the_warp():
         e = np.zeros(3)
         e[k] = h
         (up, vp), (um, vm) = warped(e), warped(-e)
-        du = solver.rotation_jacobian(lev, geo, rho, ones, zeros)[k]  # gradient (1, 0): du/d delta
-        dv = solver.rotation_jacobian(lev, geo, rho, zeros, ones)[k]
+        du = solver.rotation_jacobian(lev, geo, rho, ones, zeros)[..., k]  # gradient (1, 0): du/d delta
+        dv = solver.rotation_jacobian(lev, geo, rho, zeros, ones)[..., k]
         np.testing.assert_allclose(du, (up - um) / (2 * h), rtol=1e-3, atol=0.05)
         np.testing.assert_allclose(dv, (vp - vm) / (2 * h), rtol=1e-3, atol=0.05)
         assert np.abs(du).max() > 100 or np.abs(dv).max() > 100  # ~f pixels per rad: not trivial

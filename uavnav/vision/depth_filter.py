@@ -141,10 +141,13 @@ DEFAULTS = dict(
     rotation_refine=True,  # refine the measurement's rotation from the images, the inverse
                            # depth eliminated per window (uavnav.vision.rotation), prior: the
                            # lag-grown motion_sigma[1]
-    rotation_max_level=2,  # ... at this pyramid level and the finer ones (not the coarsest)
+    rotation_max_level=2,  # ... at the pyramid levels rotation_min_level..rotation_max_level
+    rotation_min_level=0,  # (0 = finest; never the coarsest, whose depth is a plane sweep)
     rotation_steps=1,      # Gauss-Newton steps per level
     rotation_info_scale=4.0,  # image information divided by this (correlated pixel errors)
     rotation_huber=2.0,    # Huber threshold, sigmas of the depth-eliminated residual
+    rotation_posterior=True,  # the motion term's rotation part from the refinement's posterior
+                           # covariance instead of the lag-grown motion_sigma[1]
     max_reference_lag=10,  # frames kept for the reference (memory: one pyramid each). Fit
                            # half of the suite (motion_lag_exponent 1): cap 5 / 10 / 20 ->
                            # coverage 01 52 / 59 / 61 %, 05 12 / 25 / 26 %, 11 68 / 75 / 76 %;
@@ -476,7 +479,9 @@ class DepthEstimator:
         self._add_time("measure", t3 - t2)
         m = solver.last
         self.last_rotation = solver.delta
-        var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho), float(ms[0]), float(ms[1]))
+        rot_cov = solver.rotation_cov if p["rotation_refine"] and p["rotation_posterior"] else None
+        var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho), float(ms[0]), float(ms[1]),
+                                      rotation_cov=rot_cov)
         var_m = var_m.astype(np.float32)
         meas_ok = np.isfinite(m.rho) & np.isfinite(var_m) & (var_m > 0)
         self.last_measurement = (m.rho, var_m)  # this frame's measurement before fusion

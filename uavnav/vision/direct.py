@@ -220,28 +220,37 @@ class DirectSolver:
         return u0, v0, gx, gy
 
     def rotation_jacobian(self, lev, geo, rho, wgx, wgy) -> np.ndarray:
-        """d (warped reference intensity) / d delta, (3, h, w) float32 (grey levels per rad).
+        """d (warped reference intensity) / d delta, (h, w, 3) float32 (grey levels per rad).
 
         A rotation delta of the current camera (R' = exp([delta]x) R, baseline R^T T kept)
-        turns the back-projected ray R'^T x~ into R^T (x~ - delta x x~); the chain rule
+        turns the back-projected ray a = R'^T x~ into R^T (x~ - delta x x~), so
+        da/d delta_k = -R^T (e_k x x~), linear in the pixel's (1, x, y); the chain rule
         through the projection x0 = (a_x - rho b_x) / (a_z - rho b_z) and the reference
-        image's gradient (wgx, wgy: pixels) gives the intensity change.
+        image's gradient (wgx, wgy: per pixel) gives the intensity change
+        P da_x + Q da_y + S da_z with P = f_x wgx / d, Q = f_y wgy / d,
+        S = -(P x0 + Q y0): nine per-pixel products combined by one (9, 3) matrix.
         """
         x, y, ax, ay, az = geo
         bx, by, bz = (float(v) for v in self.b)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.float32(1.0) / (az - rho * bz)
-        x0 = (ax - rho * bx) * inv
-        y0 = (ay - rho * by) * inv
+        P = wgx * (np.float32(lev.K[0, 0]) * inv)
+        Q = wgy * (np.float32(lev.K[1, 1]) * inv)
+        S = -(P * ((ax - rho * bx) * inv) + Q * ((ay - rho * by) * inv))
+        h, w = x.shape
+        basis = np.empty((h, w, 9), np.float32)
+        for i, c in enumerate((P, Q, S)):
+            basis[..., 3 * i] = c
+            basis[..., 3 * i + 1] = c * x
+            basis[..., 3 * i + 2] = c * y
+        # -R^T (e_k x (x, y, 1)) = coefficients of (1, x, y) for each ray component i
         Rt = self.R.T
-        fx, fy = float(lev.K[0, 0]), float(lev.K[1, 1])
-        one, zero = np.float32(1.0), np.float32(0.0)
-        G = np.empty((3,) + x.shape, np.float32)
-        # e_k x (x, y, 1) for the three axes
-        for k, (cx, cy, cz) in enumerate(((zero, -one, y), (one, zero, -x), (-y, x, zero))):
-            da = [-(Rt[i, 0] * cx + Rt[i, 1] * cy + Rt[i, 2] * cz) for i in range(3)]
-            G[k] = wgx * (fx * (da[0] - x0 * da[2]) * inv) + wgy * (fy * (da[1] - y0 * da[2]) * inv)
-        return G
+        C = np.zeros((9, 3))
+        for i in range(3):
+            C[3 * i:3 * i + 3, 0] = (Rt[i, 1], 0.0, -Rt[i, 2])   # e_x x x~ = (0, -1, y)
+            C[3 * i:3 * i + 3, 1] = (-Rt[i, 0], Rt[i, 2], 0.0)   # e_y x x~ = (1, 0, -x)
+            C[3 * i:3 * i + 3, 2] = (0.0, -Rt[i, 1], Rt[i, 0])   # e_z x x~ = (-y, x, 0)
+        return (basis.reshape(-1, 9) @ C.astype(np.float32)).reshape(h, w, 3)
 
     def _refine_rotation(self, lev: Level, geo, stack0, rho):
         """One Gauss-Newton step of the rotation with the inverse depth eliminated per window."""
@@ -255,11 +264,11 @@ class DirectSolver:
         J = wgx * (lev.K[0, 0] * gx) + wgy * (lev.K[1, 1] * gy)
         n = simoncelli_noise(wgx * wgx + wgy * wgy, np.float32(p["sigma1"]), np.float32(p["sigma2"]))
         G = self.rotation_jacobian(lev, geo, rho, wgx, wgy)
-        ok = np.isfinite(r) & np.isfinite(J) & np.isfinite(rho) & np.all(np.isfinite(G), axis=0)
+        ok = np.isfinite(r) & np.isfinite(J) & np.isfinite(rho) & np.isfinite(G.sum(axis=2))
         r = np.where(ok, r, 0).astype(np.float32)
         J = np.where(ok, J, 0).astype(np.float32)
         n = np.where(ok, n, 1).astype(np.float32)
-        G = np.where(ok, G, 0).astype(np.float32)
+        G = np.where(ok[..., None], G, 0).astype(np.float32)
         H, g, pixels = rotation_normal_equations(r, J, G, n, ok, huber=float(p["rotation_huber"]))
         fit = solve_rotation(H, g, self.rotation_sigma, float(p["rotation_info_scale"]), pixels,
                              max_step=max(5.0 * self.rotation_sigma, 2e-3), current=self.delta)
@@ -322,7 +331,7 @@ class DirectSolver:
                 rho = np.where(use_sweep, sweep, rho).astype(np.float32)
         rho = np.ascontiguousarray(rho, np.float32)
         if (p["rotation_refine"] and self.rotation_sigma > 0 and not coarsest
-                and lev.index <= p["rotation_max_level"]):
+                and p["rotation_min_level"] <= lev.index <= p["rotation_max_level"]):
             for _ in range(int(p["rotation_steps"])):
                 geo = self._refine_rotation(lev, geo, stack0, rho)
             x, y = geo[0], geo[1]

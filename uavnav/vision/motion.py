@@ -110,7 +110,8 @@ def direct_inverse_depth(Ex, Ey, Et, x, y, t, omega, *, sigma1: float = 0.08, si
     return rho, var
 
 
-def pose_variance(x, y, gx, gy, rho, sigma_t: float, sigma_r: float) -> np.ndarray:
+def pose_variance(x, y, gx, gy, rho, sigma_t: float, sigma_r: float,
+                  rotation_cov: np.ndarray | None = None) -> np.ndarray:
     """Variance of rho caused by the error of the relative camera motion.
 
     An error dT of the translation moves the predicted image point by rho A(x) dT, an
@@ -123,17 +124,25 @@ def pose_variance(x, y, gx, gy, rho, sigma_t: float, sigma_r: float) -> np.ndarr
     ----------
     x, y : normalised coordinates; gx, gy : components of g (normalised units per 1/m);
     rho : inverse depth (1/m); sigma_t (m), sigma_r (rad): std of the frame-to-frame
-    translation and rotation errors.
+    translation and rotation errors; rotation_cov : (3, 3) rad^2, optional, the rotation
+    error's full covariance (e.g. after refinement from the images, where the axis the
+    images cannot see keeps a larger error), used instead of sigma_r:
+    var_r = (B^T g)^T C (B^T g) / |g|^4.
     """
     g2 = gx * gx + gy * gy
     at2 = gx * gx + gy * gy + (x * gx + y * gy) ** 2          # |A^T g|^2
     b0 = x * y * gx + (1 + y * y) * gy
     b1 = -(1 + x * x) * gx - x * y * gy
     b2 = y * gx - x * gy
-    bt2 = b0 * b0 + b1 * b1 + b2 * b2                          # |B^T g|^2
+    if rotation_cov is None:
+        bt2 = (b0 * b0 + b1 * b1 + b2 * b2) * np.float32(sigma_r**2)    # sigma_r^2 |B^T g|^2
+    else:
+        C = np.asarray(rotation_cov, float).tolist()  # Python floats keep float32 arrays float32
+        bt2 = (C[0][0] * b0 * b0 + C[1][1] * b1 * b1 + C[2][2] * b2 * b2
+               + 2 * (C[0][1] * b0 * b1 + C[0][2] * b0 * b2 + C[1][2] * b1 * b2))
     # no parallax (g -> 0, e.g. hovering): the variance is infinite, not an error
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return (rho * rho * sigma_t**2 * at2 + sigma_r**2 * bt2) / (g2 * g2)
+        return (rho * rho * sigma_t**2 * at2 + bt2) / (g2 * g2)
 
 
 def edge_variance(rho: np.ndarray, radius: int, scale: float, min_jump: float,

@@ -67,7 +67,7 @@ def rotation_normal_equations(r, J, G, n, ok, huber: float = 2.0) -> tuple[np.nd
         Photometric residual at the current warp (grey levels), 0 where not ``ok``.
     J : (H, W) float32
         d r / d rho (grey levels per 1/m), 0 where not ``ok``.
-    G : (3, H, W) float32
+    G : (H, W, 3) float32
         d r / d δ_k (grey levels per rad) for the three axes of the current camera.
     n : (H, W) float32
         Noise variance of r (grey levels²; Simoncelli's model).
@@ -84,28 +84,23 @@ def rotation_normal_equations(r, J, G, n, ok, huber: float = 2.0) -> tuple[np.nd
     okf = ok.astype(np.float32)
     # Huber weights from the residual left after each pixel's own window takes its rho
     wJ = J * okf / n
-    D = binomial_blur(J * wJ)
-    B = binomial_blur(wJ * r)
+    DB = binomial_blur(np.dstack([J * wJ, wJ * r]))
     with np.errstate(divide="ignore", invalid="ignore"):
-        e = r + J * np.where(D > 0, -B / D, 0.0).astype(np.float32)
+        e = r - J * np.where(DB[..., 0] > 0, DB[..., 1] / DB[..., 0], 0.0).astype(np.float32)
     z = np.abs(e) / np.sqrt(n)
-    w = np.where(z > huber, huber / np.maximum(z, 1e-12), 1.0).astype(np.float32) * okf
-    wn = w / n
+    w = np.where(z > huber, huber / np.maximum(z, np.float32(1e-12)), np.float32(1.0)) * okf
+    wn = (w / n).astype(np.float32)
     wJ = J * wn
-    D = binomial_blur(J * wJ).astype(np.float64)
-    B = binomial_blur(wJ * r).astype(np.float64)
-    A = [binomial_blur(wJ * G[k]).astype(np.float64) for k in range(3)]
+    # window sums: D = Σ w J²/n, B = Σ w J r/n, A_k = Σ w J G_k/n
+    S = binomial_blur(np.dstack([J * wJ, wJ * r, wJ[..., None] * G])).reshape(-1, 5).astype(np.float64)
+    D = S[:, 0]
     has = D > 1e-12 * max(float(D.max()), 1e-30)
-    Dh = np.where(has, D, 1.0)
-    H = np.empty((3, 3))
-    g = np.empty(3)
-    Gw = [(G[k] * wn).astype(np.float64) for k in range(3)]
-    for k in range(3):
-        g[k] = float(np.sum(Gw[k] * r)) - float(np.sum(np.where(has, A[k] * B / Dh, 0.0)))
-        for m in range(k, 3):
-            H[k, m] = H[m, k] = (float(np.sum(Gw[k] * G[m]))
-                                 - float(np.sum(np.where(has, A[k] * A[m] / Dh, 0.0))))
-    return H, g, int(np.count_nonzero(w > 0))
+    Y = S[:, [2, 3, 4, 1]]                        # (A_0, A_1, A_2, B) per window
+    M2 = (Y * np.where(has, 1.0 / np.where(has, D, 1.0), 0.0)[:, None]).T @ Y
+    X = np.dstack([G, r]).reshape(-1, 4).astype(np.float64)
+    M1 = (X * wn.reshape(-1, 1)).T @ X
+    M = M1 - M2
+    return M[:3, :3], M[:3, 3], int(np.count_nonzero(w > 0))
 
 
 def solve_rotation(H: np.ndarray, g: np.ndarray, prior_sigma: float, info_scale: float,
