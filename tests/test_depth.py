@@ -545,3 +545,27 @@ def test_rotation_is_not_refined_when_the_motion_is_exact():
     est.update(imgs[0], poses[0])
     est.update(imgs[1], poses[1])
     np.testing.assert_array_equal(est.last_rotation, 0.0)
+
+
+def test_rotation_is_refined_only_where_its_error_matters_to_the_depth():
+    # rotation_min_error gates the refinement on sigma / (baseline * median rho): the relative
+    # depth error the rotation prior alone would give (plane at 30 m, 3 mrad prior)
+    Z0 = 30.0
+    imgs, poses, K = _plane_images(Z0, (0.3, 0.2, 0.8), n=3, noise=2.0)
+    err = np.array([1e-3, 2e-3, -1e-3])
+    given = poses[2].copy()
+    given[:3, :3] = given[:3, :3] @ Rotation.from_rotvec(err).as_matrix()
+    seen = {}
+    for min_error in (0.0, 1.0):
+        est = DepthEstimator(K, 240, 180, motion_sigma=(0.0, 3e-3), min_inliers=1,
+                             rotation_min_error=min_error)
+        est.update(imgs[0], poses[0])
+        est.update(imgs[1], poses[1])
+        assert np.isnan(est.last_rotation_error)  # no depth yet: refined regardless
+        assert np.any(est.last_rotation != 0)
+        est.update(imgs[2], given)
+        seen[min_error] = (est.last_rotation_error, est.last_rotation.copy())
+    ratio = seen[0.0][0]
+    assert 0.01 < ratio < 1.0  # a few mrad over a baseline of ~1/30 of the depth
+    np.testing.assert_allclose(seen[0.0][1], err, atol=2e-4)  # gate below the figure: refined
+    np.testing.assert_array_equal(seen[1.0][1], 0.0)  # gate above it: the odometry's rotation kept

@@ -146,6 +146,12 @@ DEFAULTS = dict(
     rotation_steps=1,      # Gauss-Newton steps per level
     rotation_info_scale=4.0,  # image information divided by this (correlated pixel errors)
     rotation_huber=2.0,    # Huber threshold, sigmas of the depth-eliminated residual
+    rotation_min_error=0.035,  # refine only where the rotation's prior error alone gives at
+                           # least this relative depth error at the median depth (no depth yet:
+                           # refine). Fitted on the suite's fit half, where this figure is 0.014
+                           # (07), 0.015 (03), 0.026 (09) | 0.045 (01), 0.10 (11), 0.13 (05):
+                           # refining always took 09's 2-sigma calibration 94.8 -> 74.9 % and
+                           # 03's depth error 1.2 -> 2.0 %, while 05's fell 6.0 -> 1.6 %
     rotation_posterior=True,  # the motion term's rotation part from the refinement's posterior
                            # covariance instead of the lag-grown motion_sigma[1]
     max_reference_lag=10,  # frames kept for the reference (memory: one pyramid each). Fit
@@ -398,6 +404,7 @@ class DepthEstimator:
         self.timings: dict[str, float] = {}
         self.last_measurement: tuple[np.ndarray, np.ndarray] | None = None
         self.last_rotation = np.zeros(3)  # rad: the last measurement's rotation refinement
+        self.last_rotation_error = float("nan")  # the last measurement's rotation_min_error figure
 
     @property
     def state(self):
@@ -470,7 +477,10 @@ class DepthEstimator:
         # measurements of consecutive frames share lag - 1 of those intervals: the filter
         # fuses them as independent, so the motion term is inflated by their overlap
         ms = float(lag_used) ** float(p["motion_lag_exponent"]) * np.asarray(p["motion_sigma"], float)
-        solver = DirectSolver(R, T, p, grad0, self._cache, n_levels=len(pyr1), rotation_sigma=float(ms[1]))
+        self.last_rotation_error = self._rotation_depth_error(prior, float(ms[1]), float(np.linalg.norm(T)))
+        refine = bool(p["rotation_refine"]) and not self.last_rotation_error < p["rotation_min_error"]
+        solver = DirectSolver(R, T, p, grad0, self._cache, n_levels=len(pyr1), rotation_sigma=float(ms[1]),
+                              refine_rotation=refine)
         init = None
         if prior is not None and p["init_from_prior"]:
             init = np.where(prior[2] >= 1, prior[0], np.nan).astype(np.float32)
@@ -479,7 +489,7 @@ class DepthEstimator:
         self._add_time("measure", t3 - t2)
         m = solver.last
         self.last_rotation = solver.delta
-        rot_cov = solver.rotation_cov if p["rotation_refine"] and p["rotation_posterior"] else None
+        rot_cov = solver.rotation_cov if refine and p["rotation_posterior"] else None
         var_m = m.var + pose_variance(m.x, m.y, m.gx, m.gy, np.abs(m.rho), float(ms[0]), float(ms[1]),
                                       rotation_cov=rot_cov)
         var_m = var_m.astype(np.float32)
@@ -488,6 +498,22 @@ class DepthEstimator:
         self._state, fused = fuse(prior, m.rho, var_m, meas_ok, p["rho_max"], p["gate"])
         self._add_time("update", time.perf_counter() - t3)
         return self._result(int(meas_ok.sum()), fused)
+
+    @staticmethod
+    def _rotation_depth_error(prior, sigma: float, baseline: float) -> float:
+        """Relative depth error the rotation's 1-sigma error alone gives at the median depth.
+
+        A rotation error of ``sigma`` rad shifts the image by about ``f sigma`` px, the parallax
+        is about ``f baseline rho`` px: their ratio ``sigma / (baseline rho)`` at the prior's
+        median inverse depth (nan without a prior).
+        """
+        if prior is None:
+            return float("nan")
+        rho = prior[0][::8, ::8]
+        rho = rho[np.isfinite(rho) & (rho > 0)]
+        if rho.size < 16 or baseline <= 0:
+            return float("nan")
+        return sigma / (baseline * float(np.median(rho)))
 
     def _reference_lag(self, T_wc: np.ndarray) -> int:
         """Frames back to the reference image (see ``reference_parallax`` in :data:`DEFAULTS`)."""

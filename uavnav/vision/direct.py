@@ -170,6 +170,9 @@ class DirectSolver:
     rotation_sigma : float
         1-sigma error (rad per axis) of R: with ``rotation_refine``, the prior of the
         rotation refined from the images (:mod:`uavnav.vision.rotation`); 0 = R is exact.
+    refine_rotation : bool
+        Refine R from the images at the levels ``rotation_min_level..rotation_max_level``
+        (the caller's decision: the depth filter's ``rotation_refine`` and ``rotation_min_error``).
 
     Attributes
     ----------
@@ -180,7 +183,7 @@ class DirectSolver:
     """
 
     def __init__(self, R, T, params: dict, grad0: list, cache: dict, n_levels: int,
-                 rotation_sigma: float = 0.0):
+                 rotation_sigma: float = 0.0, refine_rotation: bool = True):
         self.R = np.asarray(R, float)
         self.T = np.asarray(T, float)
         self.b = self.R.T @ self.T
@@ -189,6 +192,7 @@ class DirectSolver:
         self.cache = cache
         self.n_levels = int(n_levels)
         self.rotation_sigma = float(rotation_sigma)
+        self.refine_rotation = bool(refine_rotation)
         self.delta = np.zeros(3)
         self.rotation_cov = np.eye(3) * self.rotation_sigma**2
         self.last: DepthLevel | None = None
@@ -330,7 +334,7 @@ class DirectSolver:
                 use_sweep = ~np.isfinite(rho) | (sweep_cost < 0.5 * cost)
                 rho = np.where(use_sweep, sweep, rho).astype(np.float32)
         rho = np.ascontiguousarray(rho, np.float32)
-        if (p["rotation_refine"] and self.rotation_sigma > 0 and not coarsest
+        if (self.refine_rotation and self.rotation_sigma > 0 and not coarsest
                 and p["rotation_min_level"] <= lev.index <= p["rotation_max_level"]):
             for _ in range(int(p["rotation_steps"])):
                 geo = self._refine_rotation(lev, geo, stack0, rho)
