@@ -346,3 +346,36 @@ def test_search_with_bounds_and_zero_cost_edges_equals_csgraph(seed):
             assert r.cost == pytest.approx(ref, rel=1e-12, abs=1e-9)
             assert path_cost(wts, g, r.nodes) == pytest.approx(ref, rel=1e-12, abs=1e-9)
             assert r.nodes[0] == s and r.nodes[-1] == t
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_astar_on_directed_weights_equals_csgraph(seed):
+    # A* searches from both ends, the backward front on the reversed edges: with weights that
+    # differ by direction (u -> v not v -> u) a wrong reversal would give a wrong cost or path
+    rng = np.random.default_rng(200 + seed)
+    h, w = rng.integers(10, 45, 2)
+    valid = rng.random((h, w)) > 0.2
+    valid[0, 0] = valid[-1, -1] = True
+    g = dense_graph(valid)
+    dx, dy = 10.0, 7.0
+    from uavnav.strategic.graphsearch import OFFSETS
+
+    planar = np.hypot(OFFSETS[:, 0] * dy, OFFSETS[:, 1] * dx)
+    wts = planar * (1.0 + rng.exponential(1.0, (g.size, 8)))  # >= 1 per metre: rate 1 is admissible
+    wts[g.nbr < 0] = np.inf
+    s, t = int(g.index([0], [0])[0]), int(g.index([h - 1], [w - 1])[0])
+    u = np.repeat(np.arange(g.size), 8)
+    m = g.nbr.ravel() >= 0
+    mat = csr_matrix((wts.ravel()[m], (u[m], g.nbr.ravel()[m])), shape=(g.size, g.size))
+    ref = cs_dijkstra(mat, indices=s)[t]
+    if not np.isfinite(ref):
+        with pytest.raises(NoPathError):
+            shortest_path(g, wts, s, t, "astar", dx, dy, 1.0)
+        return
+    back = cs_dijkstra(mat, indices=t)[s]  # the return trip costs something else
+    assert not back == pytest.approx(ref, rel=1e-9)
+    for alg in ("astar", "dijkstra"):
+        r = shortest_path(g, wts, s, t, alg, dx, dy, 1.0)
+        assert r.cost == pytest.approx(ref, rel=1e-12)
+        assert path_cost(wts, g, r.nodes) == pytest.approx(ref, rel=1e-12)
+        assert r.nodes[0] == s and r.nodes[-1] == t

@@ -19,6 +19,8 @@ from uavnav.strategic._graphsearch import _dense_nbr, _search
 
 #: Neighbour order used by every (K, 8) table: (drow, dcol).
 OFFSETS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int64)
+#: Column of the reverse offset of each column (the backward search's edges).
+_OPPOSITE = np.array([int(np.flatnonzero((OFFSETS == -o).all(axis=1))[0]) for o in OFFSETS], np.int64)
 
 
 @dataclass
@@ -118,11 +120,12 @@ def shortest_path(graph: GridGraph, w: np.ndarray, start: int, goal: int, algori
         rate = 0.0
     px = graph.cols.astype(np.float64) * dx
     py = graph.rows.astype(np.float64) * dy
-    cost, pred, nexp = _search(graph.nbr, np.ascontiguousarray(w, np.float64), px, py, float(rate),
-                               int(start), int(goal), float(bound))
+    w = np.ascontiguousarray(w, np.float64)
+    cost, pred, nexp = _search(graph.nbr, w, px, py, float(rate), int(start), int(goal), float(bound),
+                               _OPPOSITE)
     if not np.isfinite(cost) and np.isfinite(bound):  # bound below the true cost: search without it
-        cost, pred, nexp = _search(graph.nbr, np.ascontiguousarray(w, np.float64), px, py, float(rate),
-                                   int(start), int(goal))
+        cost, pred, nexp = _search(graph.nbr, w, px, py, float(rate), int(start), int(goal),
+                                   opposite=_OPPOSITE)
     if not np.isfinite(cost):
         raise NoPathError("no path between start and goal (blocked by nodata or the corridor)")
     nodes = [goal]
