@@ -2,7 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 import click
+
+# The planner computes on one thread (OpenCV's filters are set to one, no BLAS call): the pool
+# of worker threads OpenBLAS starts when numpy loads would only cost start-up time, on the
+# 2 cores of a small machine a good part of it. Only when numpy is not loaded yet (the command
+# run on its own) and the user has not chosen.
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .options import (
     agl_opt,

@@ -312,7 +312,7 @@ class Dem:
             a = self._ds.read(self.band, window=win, out_dtype="float32")
             if self._ds.nodata is not None and not np.isnan(self._ds.nodata):
                 a[a == np.float32(self._ds.nodata)] = np.nan
-            return self._to_metres(np.ma.MaskedArray(a, mask=False))
+            return self._scaled(a)
         a = self._ds.read(self.band, window=win, masked=True)
         return self._to_metres(a)
 
@@ -350,10 +350,14 @@ class Dem:
         return self._to_metres(np.ma.MaskedArray(out, mask=False))
 
     def _to_metres(self, a: np.ma.MaskedArray) -> np.ndarray:
-        z = np.ma.filled(a.astype(np.float32, copy=False), np.nan)
+        return self._scaled(np.ma.filled(a.astype(np.float32, copy=False), np.nan))
+
+    def _scaled(self, z: np.ndarray) -> np.ndarray:
+        """float32 heights (NaN = nodata) in metres, in place."""
         if self._z_scale != 1.0 or self._z_offset != 0.0:
-            z = z * np.float32(self._z_scale) + np.float32(self._z_offset)
-        z[~np.isfinite(z)] = np.nan
+            z *= np.float32(self._z_scale)
+            z += np.float32(self._z_offset)
+        z[np.isinf(z)] = np.nan  # NaN stays NaN
         return z
 
     # -- coordinates -----------------------------------------------------------------------

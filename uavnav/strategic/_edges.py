@@ -13,7 +13,8 @@ def _edge_weights(nbr, length, rate, edge, use_edge, planar, out):
     rate = np.asarray(rate, np.float64)
     missing = nbr < 0
     r = out if not use_edge else np.empty(nbr.shape)  # computed in place when there is no edge term
-    np.take(rate, np.where(missing, 0, nbr), out=r)  # rate of the neighbour
+    # rate of the neighbour (int64 indices: numpy's take converts int32 ones element by element)
+    np.take(rate, np.where(missing, 0, nbr).astype(np.int64), out=r)
     r += rate[:, None]
     r *= 0.5 * planar
     if length:

@@ -89,13 +89,13 @@ class TerrainModel:
         b = 2**j
         return -(-self.dem.height // b), -(-self.dem.width // b)
 
-    def _model(self, z: np.ndarray, levels: list[int]):
-        """(filled heights, valid, {j: P_j f} for L, R and ``levels``) of a window with its halo."""
+    def _model(self, z: np.ndarray, levels: list[int], rows: slice, cols: slice):
+        """(filled heights, valid, {j: P_j f on z[rows, cols]} for R and ``levels``) of a
+        window ``z`` with its halo (the projections are synthesised for the inner part only)."""
         zf, valid = wv.fill_nodata(z)
         coeffs = wv.approximations(zf, self.R)
-        proj = {}
-        for j in {self.L, self.R, *levels}:
-            proj[j] = zf if j == 0 else wv.project(coeffs, j)
+        r, c = (rows.start, rows.stop), (cols.start, cols.stop)
+        proj = {j: wv.project_window(coeffs, j, r, c) for j in {self.R, *levels}}
         return zf, valid, proj
 
     def coarse(self, progress=None) -> LevelGrid:
@@ -114,10 +114,10 @@ class TerrainModel:
             r1 = min(r0 + rows, h)
             a0 = max(r0 - self.halo, 0)
             win = self.dem.read(a0, r1 + self.halo, 0, w)
-            zf, v, proj = self._model(win, [])
             s = slice(r0 - a0, r0 - a0 + (r1 - r0))
+            zf, v, proj = self._model(win, [self.L], s, slice(0, w))
             q0, q1 = r0 // b, -(-r1 // b)
-            zb, rb, vb, se, n, fmin, fmax = wv.block_stats(zf[s], proj[self.L][s], proj[self.R][s], v[s], b)
+            zb, rb, vb, se, n, fmin, fmax = wv.block_stats(zf[s], proj[self.L], proj[self.R], v[s], b)
             del win, zf, v, proj
             z[q0:q1], rough[q0:q1], valid[q0:q1] = zb, rb, vb
             e2, ne = e2 + se, ne + n
@@ -144,12 +144,12 @@ class TerrainModel:
         a0, b0 = max(r0 - hal, 0), max(c0 - hal, 0)
         win = self.dem.read(a0, r1 + hal, b0, c1 + hal)
         levels = list(range(self.L))
-        zf, v, proj = self._model(win, levels)
         si, sj = slice(r0 - a0, r1 - a0), slice(c0 - b0, c1 - b0)
-        vi, fi, pr = v[si, sj], zf[si, sj], proj[self.R][si, sj]
+        zf, v, proj = self._model(win, levels, si, sj)
+        vi, fi, pr = v[si, sj], zf[si, sj], proj[self.R]
         out = {}
         for j in levels:
-            out[j] = wv.block_stats(fi, proj[j][si, sj], pr, vi, 2**j)[:3]
+            out[j] = wv.block_stats(fi, proj[j], pr, vi, 2**j)[:3]
         self._tiles[key] = out
         return out
 

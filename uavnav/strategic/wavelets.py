@@ -96,6 +96,35 @@ def project(coeffs: list[np.ndarray], j: int) -> np.ndarray:
     return x
 
 
+def project_window(coeffs: list[np.ndarray], j: int, rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
+    """``P_j f`` on the window ``rows`` x ``cols`` (half-open, fine cells) of the array of
+    :func:`approximations`: ``project(coeffs, j)[r0:r1, c0:c1]``, synthesised from the
+    coefficients around the window only.
+
+    A synthesis level reaches 3 samples of the finer level each side, so the window grows by
+    a margin of ``3 * 2**j`` fine cells (>= 3 (2**j - 1), on the dyadic lattice) and is cut
+    to that: the cut's own mirroring only changes the margin, never the window.
+    """
+    if j == 0:
+        return coeffs[0][rows[0]:rows[1], cols[0]:cols[1]]
+    b = 2**j
+    m = 3 * b
+    lo, hi, full = [], [], []
+    for (a0, a1), n in zip((rows, cols), coeffs[0].shape, strict=True):
+        s0 = max(0, (a0 - m) // b * b)
+        s1 = min(n, -(-(a1 + m) // b) * b)
+        lo.append(s0)
+        hi.append(s1)
+        full.append(s1 == n)
+    x = coeffs[j][lo[0] // b:-(-hi[0] // b), lo[1] // b:-(-hi[1] // b)]
+    for i in range(j, 0, -1):
+        bi = 2 ** (i - 1)
+        shape = tuple(-(-coeffs[0].shape[a] // bi) - lo[a] // bi if full[a] else (hi[a] - lo[a]) // bi
+                      for a in (0, 1))
+        x = synthesis2d(x, shape)
+    return x[rows[0] - lo[0]:rows[1] - lo[0], cols[0] - lo[1]:cols[1] - lo[1]]
+
+
 def approximation(f: np.ndarray, level: int) -> np.ndarray:
     """``P_level f`` (H, W), float32, by lifting: the terrain at that level of detail."""
     return project(approximations(f, level), level)
