@@ -96,7 +96,8 @@ def project(coeffs: list[np.ndarray], j: int) -> np.ndarray:
     return x
 
 
-def project_window(coeffs: list[np.ndarray], j: int, rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
+def project_window(coeffs: list[np.ndarray], j: int, rows: tuple[int, int],
+                   cols: tuple[int, int]) -> np.ndarray:
     """``P_j f`` on the window ``rows`` x ``cols`` (half-open, fine cells) of the array of
     :func:`approximations`: ``project(coeffs, j)[r0:r1, c0:c1]``, synthesised from the
     coefficients around the window only.
