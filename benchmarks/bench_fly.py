@@ -54,7 +54,12 @@ def main() -> None:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--small", action="store_true", help="160x120 px at 10 Hz, 160 m routes")
+    ap.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a uavnav.loop.config.FlyConfig field (repeatable)")
     args = ap.parse_args()
+    import ast
+
+    overrides = {k: ast.literal_eval(v) for k, v in (kv.split("=", 1) for kv in args.param)}
     kw = dict(rate=10, width=160, height=120, length=160) if args.small else {}
     rows = []
     cols = [("scenario", 9, "<"), ("seed", 4, ">"), ("outcome", 8, "<"), ("hits", 4, ">"),
@@ -65,7 +70,7 @@ def main() -> None:
     for name in args.scenarios.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):
             fw = build(name, seed, **kw)
-            cfg = FlyConfig(seed=seed)
+            cfg = FlyConfig(seed=seed, **overrides)
             t0 = time.perf_counter()
             with tempfile.TemporaryDirectory() as tmp:
                 res = fly(fw, cfg, tmp)
