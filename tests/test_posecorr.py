@@ -80,7 +80,8 @@ def test_terrain_navigator_recovers_an_injected_position_offset(sample_truth):
     t = sample_truth
     rng = np.random.default_rng(0)
     shift = np.array([1.2, -0.8, 0.6])  # odometry error, m (map frame)
-    nav = TerrainNavigator(t.world.terrain, walk=0.05, initial_sigma=2.0, warmup=0.0)
+    # unbiased depth: the offset alone (the depth scale's nuisance only slows this down)
+    nav = TerrainNavigator(t.world.terrain, walk=0.05, initial_sigma=2.0, warmup=0.0, scale_sigma=0.0)
     for i in range(10, 70, 3):
         d = t.depth(i).astype(np.float32)
         d = d * (1 + rng.normal(0, 0.02, d.shape)).astype(np.float32)
@@ -96,6 +97,24 @@ def test_terrain_navigator_recovers_an_injected_position_offset(sample_truth):
     T_c, cov = nav.correct(T_odom, np.eye(6))
     np.testing.assert_allclose(T_c[:3, 3], t.T_map_cam[i][:3, 3] + err)
     assert np.all(np.diag(cov)[:3] >= nav.floor**2) and np.all(np.diag(cov)[3:] == 1)
+
+
+def test_a_common_depth_scale_error_is_not_taken_for_a_height_offset(sample_truth):
+    """Depth 2 % short in every pixel (a scale error, as a residual rotation or lens error
+    leaves) and no position error: points appear k·AGL too high. With the scale as a
+    nuisance (prior 1 %) the vertical offset found is smaller than without."""
+    t = sample_truth
+    found = {}
+    for s in (0.0, 0.01):
+        nav = TerrainNavigator(t.world.terrain, walk=0.05, initial_sigma=2.0, warmup=0.0, scale_sigma=s)
+        for i in range(10, 70, 3):
+            d = (t.depth(i) * 0.98).astype(np.float32)
+            nav.update(t.stamps[i], d, (0.01 * d) ** 2, t.K, t.T_map_cam[i])
+        found[s] = nav.offset.copy()
+    # without: a spurious offset of about 2 m (0.4 m of it down); with: about half
+    assert found[0.0][2] < -0.3 and np.linalg.norm(found[0.0]) > 1.0
+    assert np.linalg.norm(found[0.01]) < 0.6 * np.linalg.norm(found[0.0]), found
+    assert abs(found[0.01][2]) < 0.7 * abs(found[0.0][2]), found
 
 
 def test_terrain_navigator_keeps_ground_points_and_drops_walls(sample_truth):

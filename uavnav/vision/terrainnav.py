@@ -29,10 +29,12 @@ solve over a sub-sampled set of pixels with usable depth, with
 * the measurement information divided by ``inflation``: the depth errors of one frame are
   correlated over pixels and from frame to frame (the depth filter's state is carried
   over), so the formal (J^T W J)^-1 is far too optimistic;
-* optionally a per-frame depth scale error k (X_i -> t + (1 + k)(X_i - t), prior σ
-  ``scale_sigma``) solved jointly and discarded. Off by default: the points' ranges and
-  directions vary too little within one frame to separate k from the offset (measured:
-  the corrected position's error doubled on both benchmark flights);
+* a per-frame depth scale error k (X_i -> t + (1 + k)(X_i - t), prior σ ``scale_sigma``
+  0.01) solved jointly and discarded: on nearly flat ground k moves every point
+  vertically by k·AGL, which would otherwise be taken for a height offset. The points'
+  ranges and directions vary too little within one frame to separate k from the offset
+  when its prior is loose (σ 0.03 roughly doubled the corrected position's error on the
+  suite's fit half, see the parameter);
 * no registration during the first ``warmup`` seconds (0.25): the odometry's drift starts
   at zero and the depth filter's first frames are the least converged; the σ gate above
   already keeps what has not converged out, so the wait is short.
@@ -110,6 +112,12 @@ class TerrainNavigator:
         it came from the EGM96 model.
     scale_sigma : float
         Prior 1-sigma of the per-frame depth scale error (dimensionless); 0 = not estimated.
+        0.01, fitted on the fit half of the scenario suite (``--terrain-param
+        scale_sigma=S``): S = 0 / 0.003 / 0.01 / 0.02 / 0.03 gave corrected position errors
+        01 0.14 / 0.14 / 0.09 / 0.13 / 0.27 m, 03 0.17 / 0.18 / 0.20 / 0.23 / 0.28, 07 0.17 /
+        0.15 / 0.06 / 0.19 / 0.33, 09 0.34 / 0.33 / 0.33 / 0.56 / 0.97, 11 0.36 / 0.31 / 0.26
+        / 0.26 / 0.27 (05 registers none). Check half, 0 -> 0.01: 02 0.17 -> 0.25, 04 0.26 ->
+        0.26, 06 0.33 -> 0.24, 08 1.09 -> 1.08, 10 0.40 -> 0.37, 12 0.15 -> 0.07 m.
     warmup : float
         Seconds from the first frame before registering (prediction only until then).
         0.25, fitted on the fit half of the scenario suite (``--terrain-param warmup=W``):
@@ -128,7 +136,7 @@ class TerrainNavigator:
                  inflation: float = 10.0, dem_sigma: float = 0.2, obstacle_margin: float = 1.5,
                  max_rel_sigma: float = 0.03, floor: float = 0.3, min_points: int = 40,
                  initial_sigma: float | tuple[float, float, float] = 0.1,
-                 scale_sigma: float = 0.0, warmup: float = 0.25,
+                 scale_sigma: float = 0.01, warmup: float = 0.25,
                  use_odometry_cov: bool = False, max_tilt: float = 30.0):
         if (stride is not None and stride < 1) or walk < 0 or inflation <= 0 or dem_sigma <= 0 or floor < 0:
             raise ValueError("stride >= 1, walk >= 0, inflation > 0, dem_sigma > 0, floor >= 0")
